@@ -16,7 +16,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["BeamRate", "RoughCalibration", "beam_rate", "epipolar_crossing", "skew"]
+from controllers.mount import MirrorMount
+
+__all__ = ["BeamRate", "RoughCalibration", "beam_rate", "epipolar_crossing", "skew",
+           "view_plane_jacobian"]
 
 
 def skew(v: np.ndarray) -> np.ndarray:
@@ -42,6 +45,9 @@ class RoughCalibration:
     working_distance : float
         Nominal distance from the cameras to the surface (m), which scales image lengths to
         surface lengths for the speed v0 and the gains.
+    mount : MirrorMount
+        The mirror's mount as the controller believes it (the nominal 45-degree mount unless
+        told otherwise); the beam direction and its rate at any tilt follow from it.
     """
 
     camera_matrix_left: np.ndarray
@@ -52,6 +58,7 @@ class RoughCalibration:
     translation_right: np.ndarray
     mirror_jacobian_inverse: np.ndarray = field(default_factory=lambda: 0.5 * np.eye(2))
     working_distance: float = 0.1
+    mount: MirrorMount = field(default_factory=MirrorMount)
 
     def fundamental(self, side: str) -> np.ndarray:
         """0F_i = [0t_i]x 0R_i K_i^-1 for ``side`` in {'left', 'right'}."""
@@ -109,3 +116,21 @@ def epipolar_crossing(fundamental: np.ndarray, pixel: np.ndarray, velocity: np.n
         return 0.0
     unit = velocity / speed
     return float(abs(unit[0] * along[1] - unit[1] * along[0]))
+
+
+def view_plane_jacobian(fundamental: np.ndarray, pixel: np.ndarray, beam: np.ndarray,
+                        beam_jacobian: np.ndarray) -> np.ndarray:
+    """The image Jacobian (2x2, px/rad) that the view-plane constraint alone gives.
+
+    The beam lies in camera i's view plane: ``n . (F p~) = 0``. Differentiated, the tilt rates
+    fix the image velocity's component across the mirror's epipolar line,
+    ``(F^T n)[:2] . v = -(F p~) . (dn/dq) q_dot``, and say nothing along it (that is the depth,
+    which needs the surface). This returns the least-norm Jacobian with that property: rank one,
+    the rough trifocal map read forward. ``beam`` (3,) and ``beam_jacobian`` (3, 2) in R0.
+    """
+    h = fundamental @ np.array([pixel[0], pixel[1], 1.0])
+    across = (fundamental.T @ beam)[:2]
+    norm2 = float(across @ across)
+    if norm2 == 0.0:
+        return np.zeros((2, 2))
+    return -np.outer(across, h @ beam_jacobian) / norm2

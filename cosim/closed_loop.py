@@ -13,29 +13,39 @@ from pathlib import Path
 
 import numpy as np
 
-from controllers.controller import (
-    Command,
-    ControllerSettings,
-    Observation,
-    PathFollowingController,
-)
+from controllers.protocol import Command, Controller, ControllerContext, Observation
+from controllers.registry import make_controller
 from cosim.master import Block, CoSimulation
-from cosim.metrics import frame_errors, project, summarize
+from cosim.metrics import (
+    METRIC_KEYS,
+    TRACKING_WINDOW,
+    frame_errors,
+    path_coverage,
+    project,
+    summarize,
+)
 from cosim.plant import marker_count_of, open_plant, plant_connections
 from cosim.scenario import Scenario
 from cosim.scene import Scene, build_scene
 
 __all__ = ["RunResult", "run_closed_loop"]
 
-LOST_ERROR_MM = 5.0      # a run whose e_w exceeds this has failed (the paper's "X")
+LOST_ERROR_MM = 5.0      # a run whose e_w exceeds this has lost the path (the paper's "X")
+COMPLETE_COVERAGE = 0.99 # the share of the path a completed run followed in order
 SIDES = ("left", "right")
 
 
 @dataclass
 class RunResult:
-    """What a closed-loop run produced."""
+    """What a closed-loop run produced.
 
-    status: str                              # completed | timeout | failed
+    ``status`` is ``completed`` only when the controller reached the end of the path having
+    followed at least 99 % of it in order (``coverage``); otherwise ``incomplete`` (it reached
+    the end but skipped part of the path), ``lost`` (e_w exceeded 5 mm) or ``timeout`` (the
+    duration ended first). ``reason`` says what happened in one line.
+    """
+
+    status: str                              # completed | incomplete | lost | timeout
     series: dict[str, np.ndarray]            # per master step
     frames: dict[str, np.ndarray]            # per camera frame: errors and controller values
     metrics: dict[str, dict[str, float]]
@@ -47,6 +57,8 @@ class RunResult:
     references: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
     # wall-clock pacing of a hardware-in-the-loop run (period, jitter, deadline misses)
     loop_timing: dict[str, float] = field(default_factory=dict)
+    coverage: float = 0.0                    # share of the path followed in order (0..1)
+    reason: str = ""
 
 
 class _FrameReader:
@@ -73,16 +85,14 @@ class _FrameReader:
         return obs, truth[:3], truth[3:].reshape(-1, 3)
 
 
-def _controller(scenario: Scenario, scene: Scene) -> PathFollowingController:
-    c = scenario["controller"]
-    settings = ControllerSettings(
-        speed=c["speed"], alpha1=c["alpha1"], alpha2=c["alpha2"],
-        discretization=c["discretization"], heading_blend=c["heading_blend"],
-        coherence=c["coherence"],
-        mode=c["mode"], tracking_gain=c["tracking_gain"], speed_loop=c["speed_loop"],
-        path_feedforward=c["path_feedforward"],
+def _controller(scenario: Scenario, scene: Scene) -> Controller:
+    """The scenario's controller, built from its declared settings."""
+    settings = dict(scenario["controller"])
+    name = settings.pop("name")
+    context = ControllerContext(
+        scene.calibration, scene.frame_period,
         travel_limit=float(scene.parameters["mirror"].get("travel_limit", 0.026)))
-    return PathFollowingController(settings, scene.calibration, scene.frame_period)
+    return make_controller(name, settings, context)
 
 
 def run_closed_loop(scenario: Scenario, fmu_paths: dict[str, Path],
@@ -124,49 +134,90 @@ def _run(scenario: Scenario, scene: Scene, master: CoSimulation,
         (blocks["left"], ["spot_u", "spot_v", "spot_visible"]),
         (blocks["right"], ["spot_u", "spot_v", "spot_visible"])],
         capacity=int(settings["duration"] / settings["step_size"]) + 2)
-    reader = _FrameReader(blocks, scene.marker_count)
-    command_mirror = blocks["mirror"].writer(["target_a", "target_b", "velocity_a", "velocity_b"])
-    controller = _controller(scenario, scene)
+    loop = _FrameLoop(scenario, scene, blocks)
     steps_per_frame = round(scene.frame_period / settings["step_size"])
-    total_steps = round(settings["duration"] / settings["step_size"])
-    frames: list[dict] = []
-    references: dict[str, dict[str, np.ndarray]] = {}
-    last_markers = np.zeros((scene.marker_count, 3))
-    events: dict[str, int] = {}
-    status = "timeout"
-    for k in range(total_steps):
+    delay_steps = round(settings["loop_delay"] / settings["step_size"])
+    outcome = "timeout"
+    for k in range(round(settings["duration"] / settings["step_size"])):
         if k % steps_per_frame == 0:
-            obs, spot, markers = reader.observe(master.time)
-            command = controller.start(obs) if k == 0 else controller.step(obs)
-            for event in command.events:
-                events[event] = events.get(event, 0) + 1
-            if command.finished:  # the spot is past the end: that frame is not path following
-                status = "completed"
+            outcome = loop.frame(master.time, k + delay_steps)
+            if outcome != "running":
                 break
-            frames.append(_frame_record(obs.time, command, spot, markers, scene))
-            references.setdefault("first", _reference(markers, scene))
-            last_markers = markers
-            if frames[-1]["e_w_mm"] > LOST_ERROR_MM:
-                status = "failed"
-                break
-            command_mirror([*command.target, *command.velocity])
             if progress:
                 progress(master.time)
+        loop.apply_commands(k)
         master.step()
-    references["last"] = _reference(last_markers, scene)
-    result = _result(status, recorder.table(), frames, events, scene, settings["settle_time"])
-    result.references = references
+    else:
+        outcome = "timeout"
+    result = _result(outcome, recorder.table(), loop, scene, scenario)
     timing = getattr(blocks["mirror"], "timing", None)
     if timing is not None:
         result.loop_timing = timing.summary(settings["step_size"])
     return result
 
 
+class _FrameLoop:
+    """What happens at each camera frame: observe, control, record the ground truth."""
+
+    def __init__(self, scenario: Scenario, scene: Scene, blocks: dict[str, Block]):
+        self.scene = scene
+        self.reader = _FrameReader(blocks, scene.marker_count)
+        self.command_mirror = blocks["mirror"].writer(
+            ["target_a", "target_b", "velocity_a", "velocity_b"])
+        self.controller = _controller(scenario, scene)
+        self.frames: list[dict] = []
+        self.events: dict[str, int] = {}
+        self.references: dict[str, dict[str, np.ndarray]] = {}
+        self.pending: list[tuple[int, list[float]]] = []   # (master step, command)
+        self.hint: float | None = None
+        self.window = TRACKING_WINDOW
+        self.end: tuple[float, float] | None = None   # (path_sigma, path_distance_mm)
+
+    def frame(self, time: float, apply_at: int) -> str:
+        """One frame; returns ``running``, ``finished`` (end of path) or ``lost``."""
+        obs, spot, markers = self.reader.observe(time)
+        first = not self.frames
+        command = self.controller.start(obs) if first else self.controller.step(obs)
+        for event in command.events:
+            self.events[event] = self.events.get(event, 0) + 1
+        if first:
+            self.references["first"] = _reference(markers, self.scene)
+            self.window = _tracking_window(markers, self.scene)
+        self.references["last"] = _reference(markers, self.scene)
+        record = _frame_record(time, command, spot, markers, self.scene, self.hint,
+                               self.window)
+        if command.finished:  # at the end: not path following, but where the path ended
+            self.end = (record["path_sigma"], record["path_distance_mm"])
+            return "finished"
+        self.frames.append(record)
+        self.hint = record["path_sigma"]
+        if record["e_w_mm"] > LOST_ERROR_MM:
+            return "lost"
+        self.pending.append((apply_at, [*command.target, *command.velocity]))
+        return "running"
+
+    def apply_commands(self, step: int) -> None:
+        """Send the commands whose loop delay has passed, in order."""
+        while self.pending and self.pending[0][0] <= step:
+            self.command_mirror(self.pending.pop(0)[1])
+
+
+def _tracking_window(markers: np.ndarray, scene: Scene) -> float:
+    """How far (markers) the spot's place on the path may move in one frame: four times the
+    step of a spot at v0, and at least TRACKING_WINDOW."""
+    length = float(np.sum(np.linalg.norm(np.diff(markers, axis=0), axis=1)))
+    speed = scene.speed
+    step = speed * scene.frame_period * (len(markers) - 1) / max(length, 1e-12)
+    return max(TRACKING_WINDOW, 4.0 * step)
+
+
 def _frame_record(time: float, command: Command, spot: np.ndarray, markers: np.ndarray,
-                  scene: Scene) -> dict:
-    """Ground truth at a frame (errors, the true spot in each image), and controller values."""
+                  scene: Scene, hint: float | None, window: float) -> dict:
+    """Ground truth at a frame (errors, the true spot in each image, its place along the
+    path), and controller values."""
     cameras = {s: scene.parameters[s] for s in SIDES}
-    record = {"time": time, **frame_errors(spot, markers, cameras), **command.diagnostics}
+    record = {"time": time, **frame_errors(spot, markers, cameras, hint, window),
+              **command.diagnostics}
     for side in SIDES:
         u, v = project(spot[None, :], cameras[side])[0][0]
         record[f"true_{side}_u"], record[f"true_{side}_v"] = float(u), float(v)
@@ -180,17 +231,60 @@ def _reference(markers: np.ndarray, scene: Scene) -> dict[str, np.ndarray]:
             **{side: project(markers, scene.parameters[side])[0] for side in SIDES}}
 
 
-def _result(status: str, series: dict, frames: list[dict], events: dict, scene: Scene,
-            settle_time: float) -> RunResult:
-    keys = sorted({k for f in frames for k in f})
+def _result(outcome: str, series: dict, loop: _FrameLoop, scene: Scene,
+            scenario: Scenario) -> RunResult:
+    settings = scenario["scenario"]
+    table = _frame_table(loop.frames, series, scene)
+    whole, converged = summarize(table, table["time"], settings["settle_time"])
+    coverage = 0.0
+    if loop.frames:
+        sigmas, distances = table["path_sigma"], table["path_distance_mm"]
+        if loop.end is not None:
+            sigmas, distances = np.append(sigmas, loop.end[0]), np.append(distances, loop.end[1])
+        coverage = path_coverage(sigmas, distances, loop.references["first"]["world"],
+                                 settings["coverage_tolerance_mm"], loop.window)
+    status, reason = _status(outcome, coverage, table, loop.events, settings)
+    return RunResult(status, series, table, whole, converged, loop.events, scene,
+                     loop.references, coverage=coverage, reason=reason)
+
+
+def _frame_table(frames: list[dict], series: dict, scene: Scene) -> dict[str, np.ndarray]:
+    """The frame records as columns, with the spot's speed on the surface over each frame."""
+    keys = sorted({k for f in frames for k in f} | {"time", "path_sigma", "path_distance_mm",
+                                                     *METRIC_KEYS} - {"speed_mm_s"})
     table = {k: np.array([f.get(k, np.nan) for f in frames], float) for k in keys}
     spot = np.column_stack([series[f"target.spot_{a}"] for a in "xyz"])
     step_speed = np.linalg.norm(np.diff(spot, axis=0), axis=1) / np.diff(series["time"]) * 1e3
     # speed at each frame: the mean over the frame period that ends there
-    frame_times = table["time"]
-    ends = np.searchsorted(series["time"], frame_times)
-    starts = np.searchsorted(series["time"], frame_times - scene.frame_period)
+    ends = np.searchsorted(series["time"], table["time"])
+    starts = np.searchsorted(series["time"], table["time"] - scene.frame_period)
     table["speed_mm_s"] = np.array([np.mean(step_speed[max(a, 0):b]) if b > a else np.nan
                                     for a, b in zip(starts, ends, strict=True)])
-    whole, converged = summarize(table, frame_times, settle_time)
-    return RunResult(status, series, table, whole, converged, events, scene)
+    return table
+
+
+def _status(outcome: str, coverage: float, table: dict, events: dict,
+            settings: dict) -> tuple[str, str]:
+    """The run's status and a one-line reason (see ``RunResult``)."""
+    followed = f"followed {coverage:.1%} of the path in order"
+    if outcome == "finished":
+        if coverage >= COMPLETE_COVERAGE:
+            return "completed", f"reached the end of the path; {followed}"
+        return "incomplete", (f"reached the end of the path but {followed} (within "
+                              f"{settings['coverage_tolerance_mm']:g} mm){_causes(events)}")
+    if outcome == "lost":
+        return "lost", (f"lost the path at t = {table['time'][-1]:.2f} s (e_w "
+                        f"{table['e_w_mm'][-1]:.1f} mm > {LOST_ERROR_MM:g} mm); "
+                        f"{followed}{_causes(events)}")
+    return "timeout", (f"the duration ({settings['duration']:g} s) ended before the end of the "
+                       f"path; {followed}{_causes(events)}")
+
+
+def _causes(events: dict) -> str:
+    """What went wrong along the way, from the controller's events."""
+    names = {"saturated": "commands clamped to the travel", "lost_left": "no spot in the left "
+             "image", "lost_right": "no spot in the right image", "degenerate_left":
+             "motion along the left epipolar line", "degenerate_right":
+             "motion along the right epipolar line"}
+    seen = [f"{names[k]} in {v} frames" for k, v in events.items() if k in names and v]
+    return "; " + ", ".join(seen) if seen else ""

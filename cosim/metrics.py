@@ -4,6 +4,11 @@ e_L and e_R are the distances, in each image, from the true spot's projection to
 through the true markers' projections; in mm they are scaled by the spot's depth over the focal
 length. e_w is the 3D distance from the true spot to the curve through the markers on the
 surface. Statistics: RMS, mean, std, max, over the whole run and after ``settle_time``.
+
+Coverage is the share of the path's length that the spot followed in order, from start to
+end: the spot's place along the path is tracked frame to frame on the branch it follows (so a
+path that crosses itself is not "done" when the spot jumps to the other branch), and only
+forward steps of at most ``MAX_JUMP`` markers taken within the coverage tolerance count.
 """
 
 from __future__ import annotations
@@ -14,9 +19,12 @@ from scipy.interpolate import CubicSpline
 
 from controllers.path import PathCurve
 
-__all__ = ["METRIC_KEYS", "frame_errors", "statistics", "summarize"]
+__all__ = ["METRIC_KEYS", "frame_errors", "path_coverage", "path_position", "statistics",
+           "summarize"]
 
 METRIC_KEYS = ("e_L_px", "e_R_px", "e_L_mm", "e_R_mm", "e_w_mm", "speed_mm_s")
+TRACKING_WINDOW = 3.0    # markers: how far the followed branch may move between two frames
+MAX_JUMP = 3.0           # markers: a larger step forward is a jump, not following
 
 
 def project(points: np.ndarray, camera: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -30,20 +38,70 @@ def project(points: np.ndarray, camera: dict) -> tuple[np.ndarray, np.ndarray]:
     return pixels.reshape(-1, 2), depth
 
 
-def distance_to_curve_3d(point: np.ndarray, markers: np.ndarray, samples: int = 16) -> float:
-    """Distance (m) from a point to the C2 curve through 3D markers (dense polyline)."""
+def _dense_path(markers: np.ndarray, samples: int = 16) -> tuple[np.ndarray, np.ndarray]:
+    """The C2 curve through 3D markers as a dense polyline (M, 3) and its parameters (M,)
+    (marker-index units)."""
     sigma = np.arange(len(markers))
     fine = np.linspace(0, len(markers) - 1, (len(markers) - 1) * samples + 1)
-    polyline = CubicSpline(sigma, markers, axis=0)(fine)
+    return CubicSpline(sigma, markers, axis=0)(fine), fine
+
+
+def _segment_distances(point: np.ndarray, polyline: np.ndarray,
+                       fine: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distance (m) from a point to each polyline segment, and the parameter of each foot."""
     a, b = polyline[:-1], polyline[1:]
     ab = b - a
     t = np.clip(np.einsum("ij,ij->i", point - a, ab) / np.einsum("ij,ij->i", ab, ab), 0, 1)
-    return float(np.min(np.linalg.norm(a + t[:, None] * ab - point, axis=1)))
+    return (np.linalg.norm(a + t[:, None] * ab - point, axis=1),
+            fine[:-1] + t * np.diff(fine))
 
 
-def frame_errors(spot: np.ndarray, markers: np.ndarray, cameras: dict[str, dict]) -> dict:
-    """e_L, e_R (px, mm) and e_w (mm) for one instant: spot (3,) and markers (N, 3) in m."""
-    out = {"e_w_mm": distance_to_curve_3d(spot, markers) * 1e3}
+def distance_to_curve_3d(point: np.ndarray, markers: np.ndarray, samples: int = 16) -> float:
+    """Distance (m) from a point to the C2 curve through 3D markers (dense polyline)."""
+    distances, _ = _segment_distances(point, *_dense_path(markers, samples))
+    return float(np.min(distances))
+
+
+def path_position(point: np.ndarray, markers: np.ndarray, hint: float | None,
+                  window: float = TRACKING_WINDOW) -> tuple[float, float, float]:
+    """Where a point is along the 3D path: the distance (m) to the whole curve (e_w), and the
+    parameter (marker-index units) and distance (m) of its closest point on the branch
+    followed so far: within ``window`` of ``hint`` (the whole curve when ``hint`` is None)."""
+    distances, feet = _segment_distances(point, *_dense_path(markers))
+    best = int(np.argmin(distances))
+    if hint is None:
+        return float(distances[best]), float(feet[best]), float(distances[best])
+    near = np.abs(feet - hint) <= window
+    tracked = int(np.flatnonzero(near)[np.argmin(distances[near])]) if near.any() else best
+    return float(distances[best]), float(feet[tracked]), float(distances[tracked])
+
+
+def path_coverage(sigmas: np.ndarray, distances_mm: np.ndarray, markers: np.ndarray,
+                  tolerance_mm: float, max_jump: float = MAX_JUMP) -> float:
+    """The share of the path's length (at ``markers``, (N, 3) m) that the spot followed in
+    order: the parameter intervals between consecutive frames where it moved forward by at
+    most ``max_jump`` markers while within ``tolerance_mm`` of its branch of the path."""
+    polyline, fine = _dense_path(markers)
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(polyline, axis=0), axis=1))])
+    intervals = [(a, b) for a, b, da, db in zip(sigmas[:-1], sigmas[1:], distances_mm[:-1],
+                                                distances_mm[1:], strict=True)
+                 if 0.0 <= b - a <= max_jump and max(da, db) <= tolerance_mm]
+    covered, reach = 0.0, -np.inf
+    for a, b in sorted(intervals):
+        a = max(a, reach)
+        if b > a:
+            covered += float(np.interp(b, fine, arc) - np.interp(a, fine, arc))
+            reach = b
+    return covered / arc[-1] if arc[-1] > 0 else 0.0
+
+
+def frame_errors(spot: np.ndarray, markers: np.ndarray, cameras: dict[str, dict],
+                 hint: float | None = None, window: float = TRACKING_WINDOW) -> dict:
+    """e_L, e_R (px, mm) and e_w (mm) for one instant: spot (3,) and markers (N, 3) in m; and
+    the spot's place along the branch of the path it follows (``path_sigma``, markers, from
+    ``hint``, the previous frame's) and its distance to that branch (``path_distance_mm``)."""
+    e_w, sigma, tracked = path_position(spot, markers, hint, window)
+    out = {"e_w_mm": e_w * 1e3, "path_sigma": sigma, "path_distance_mm": tracked * 1e3}
     for side, key in (("left", "L"), ("right", "R")):
         marker_px, _ = project(markers, cameras[side])
         spot_px, depth = project(spot[None, :], cameras[side])

@@ -60,7 +60,8 @@ def _ablation(results_dir: Path, fmu_dir: Path | None) -> list[str]:
     lines = ["### Where the static helix's error comes from (one change at a time)", "",
              "| variant | status | e_w | e_L (px) | speed (mm/s) |", "|---|---|---|---|---|"]
     for k, (label, overrides) in enumerate(ABLATION):
-        summary = run_scenario(load_scenario("paper-static-helix", overrides),
+        summary = run_scenario(load_scenario("paper-static-helix",
+                                             {"controller.name": "paper", **overrides}),
                                results_dir / f"ablation-{k}", fmu_dir=fmu_dir, progress=False)
         speed = (summary["metrics_converged"]["speed_mm_s"] or {}).get("mean")
         lines.append(f"| {label} | {summary['status']} | {_fmt(_rms(summary, 'e_w_mm'))} | "

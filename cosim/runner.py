@@ -136,7 +136,9 @@ def _scenario_record(scenario: Scenario) -> dict[str, Any]:
 def case_summary(result: RunResult, scenario: Scenario) -> dict[str, Any]:
     """The summary of a finished run (the content of its ``summary.json``)."""
     return {"scenario": _scenario_record(scenario), "seed": scenario["scenario"]["seed"],
-            "status": result.status, "events": dict(result.events),
+            "controller": scenario["controller"]["name"],
+            "status": result.status, "reason": result.reason, "coverage": result.coverage,
+            "events": dict(result.events),
             "metrics": _metric_table(result.metrics),
             "metrics_converged": _metric_table(result.metrics_converged),
             **({"loop_timing": result.loop_timing} if result.loop_timing else {}),
@@ -226,7 +228,8 @@ def _run_case(values: dict[str, Any], scenario: Scenario, fmu_paths: dict[str, P
 
 
 def _case_record(values: dict[str, Any], folder: str, summary: Mapping[str, Any]) -> dict:
-    record = {"values": values, "folder": folder, "status": summary["status"]}
+    record = {"values": values, "folder": folder, "status": summary["status"],
+              "coverage": summary.get("coverage", math.nan), "reason": summary.get("reason", "")}
     if "message" in summary:
         record["message"] = summary["message"]
     return {**record, **{k: summary[k] for k in ("seed", "events", "metrics",
@@ -414,8 +417,9 @@ def format_metrics(summary: Mapping[str, Any]) -> str:
     settle = summary["scenario"]["data"]["scenario"]["settle_time"]
     header = f"{'':<14}{'whole run':^40}  {f'after convergence (t >= {settle:g} s)':^40}"
     columns = "".join(f"{c:>10}" for c in ("RMS", "mean", "std", "max"))
-    lines = [f"{summary['scenario']['name']}: {summary['status']} (seed {summary['seed']})",
-             header, f"{'':<14}{columns}  {columns}"]
+    lines = [f"{summary['scenario']['name']}: {summary['status']} "
+             f"({summary.get('controller', '?')} controller, seed {summary['seed']})",
+             f"  {summary.get('reason', '')}", header, f"{'':<14}{columns}  {columns}"]
     for key, label in _ROWS:
         cells = [_cell(summary[t][key][s]) for t in ("metrics", "metrics_converged")
                  for s in STATISTICS]
@@ -441,12 +445,15 @@ def _format_sweep(summary: Mapping[str, Any]) -> str:
     head = "  ".join(f"{k:<{w}}" for k, w in zip(keys, widths, strict=True))
     lines = [f"{summary['scenario']['name']}: {len(summary['cases'])} cases "
              "(RMS and mean after convergence)",
-             f"{head}  {'status':<10}{'e_w (mm)':>10}{'e_L (px)':>10}{'v (mm/s)':>10}"]
+             f"{head}  {'status':<11}{'coverage':>9}{'e_w (mm)':>10}{'e_L (px)':>10}"
+             f"{'v (mm/s)':>10}"]
     for case in summary["cases"]:
         values = "  ".join(f"{_format_value(case['values'][k]):<{w}}"
                            for k, w in zip(keys, widths, strict=True))
         converged = case["metrics_converged"]
-        line = (f"{values}  {case['status']:<10}{_cell(converged['e_w_mm']['rms'])}"
+        coverage = case.get("coverage", math.nan)
+        shown = f"{coverage:.1%}" if coverage == coverage else "—"
+        line = (f"{values}  {case['status']:<11}{shown:>9}{_cell(converged['e_w_mm']['rms'])}"
                 f"{_cell(converged['e_L_px']['rms'])}{_cell(converged['speed_mm_s']['mean'])}")
         if "message" in case:
             line += "  " + " ".join(case["message"].split())

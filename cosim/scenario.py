@@ -16,6 +16,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from controllers.registry import CONTROLLERS, DEFAULT_CONTROLLER, controller_settings
+from controllers.settings import Setting
+
 __all__ = ["SCENARIO_DIR", "Scenario", "ScenarioError", "list_scenarios", "load_scenario"]
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
@@ -25,113 +28,105 @@ class ScenarioError(ValueError):
     """A scenario file or override that cannot be run."""
 
 
-@dataclass(frozen=True)
-class Field:
-    """One scenario key: its type, default and allowed values."""
-
-    kind: type | tuple[type, ...]
-    default: Any
-    low: float | None = None           # inclusive unless low_open
-    high: float | None = None
-    choices: tuple | None = None
-    low_open: bool = False
-    length: int | None = None          # for lists: required length
-    doc: str = ""
+def _vec(default: list, doc: str = "") -> Setting:
+    return Setting(list, default, length=3, doc=doc)
 
 
-def _vec(default: list, doc: str = "") -> Field:
-    return Field(list, default, length=3, doc=doc)
-
-
-SCHEMA: dict[str, dict[str, Field]] = {
+SCHEMA: dict[str, dict[str, Setting]] = {
     "scenario": {
-        "name": Field(str, "unnamed"),
-        "description": Field(str, ""),
-        "duration": Field(float, 10.0, 0.0, 600.0, low_open=True, doc="longest run (s)"),
-        "step_size": Field(float, 0.005, 0.0, 1.0, low_open=True, doc="master step (s)"),
-        "settle_time": Field(float, 1.0, 0.0, 600.0, doc="converged metrics from here (s)"),
-        "seed": Field(int, 1, 0, 2**31 - 1),
+        "name": Setting(str, "unnamed"),
+        "description": Setting(str, ""),
+        "duration": Setting(float, 10.0, 0.0, 600.0, low_open=True, doc="longest run (s)"),
+        "step_size": Setting(float, 0.005, 0.0, 1.0, low_open=True, doc="master step (s)"),
+        "settle_time": Setting(float, 1.0, 0.0, 600.0, doc="converged metrics from here (s)"),
+        "seed": Setting(int, 1, 0, 2**31 - 1),
+        "loop_delay": Setting(float, 0.0, 0.0, 1.0, unit="s",
+                              doc="time from a frame's exposure to its command reaching the "
+                                  "mirror (a multiple of step_size)"),
+        "coverage_tolerance_mm": Setting(float, 1.0, 0.0, 100.0, low_open=True, unit="mm",
+                                         doc="a frame counts as following the path within "
+                                             "this distance of it"),
     },
     "path": {
-        "kind": Field(str, "spherical-helix",
+        "kind": Setting(str, "spherical-helix",
                       choices=("spherical-helix", "circle", "line", "sine", "spiral", "points")),
-        "markers": Field(int, 64, 4, 999, doc="number of path markers"),
-        "rho_start": Field(float, 0.3, 0.0, 1.0),
-        "rho_end": Field(float, 0.85, 0.0, 1.0),
-        "phi_start": Field(float, 0.0, -100.0, 100.0, doc="rad"),
-        "turns": Field(float, 1.5, -20.0, 20.0),
-        "start": Field(list, [-0.7, 0.0], length=2, doc="line/sine start, footprint units"),
-        "end": Field(list, [0.7, 0.0], length=2, doc="line/sine end, footprint units"),
-        "amplitude": Field(float, 0.2, 0.0, 1.0, doc="sine amplitude, footprint units"),
-        "periods": Field(float, 1.5, 0.0, 20.0, doc="sine periods along the line"),
-        "points": Field(list, [], doc="kind = points: [[x, y], ...] in footprint units"),
-        "start_offset_mm": Field(float, 0.5, -20.0, 20.0,
+        "markers": Setting(int, 64, 4, 999, doc="number of path markers"),
+        "rho_start": Setting(float, 0.3, 0.0, 1.0),
+        "rho_end": Setting(float, 0.85, 0.0, 1.0),
+        "phi_start": Setting(float, 0.0, -100.0, 100.0, doc="rad"),
+        "turns": Setting(float, 1.5, -20.0, 20.0),
+        "start": Setting(list, [-0.7, 0.0], length=2, doc="line/sine start, footprint units"),
+        "end": Setting(list, [0.7, 0.0], length=2, doc="line/sine end, footprint units"),
+        "amplitude": Setting(float, 0.2, 0.0, 1.0, doc="sine amplitude, footprint units"),
+        "periods": Setting(float, 1.5, 0.0, 20.0, doc="sine periods along the line"),
+        "points": Setting(list, [], doc="kind = points: [[x, y], ...] in footprint units"),
+        "start_offset_mm": Setting(float, 0.5, -20.0, 20.0,
                                  doc="initial spot offset from the path start along the normal"),
     },
     "mirror": {},       # MirrorS334 parameters, checked against the FMU
     "target": {},       # DeformableTarget parameters, checked against the FMU
     "cameras": {
-        "frame_rate": Field(float, 25.0, 0.0, 1e4, low_open=True),
-        "focal_length": Field(float, 900.0, 0.0, 1e6, low_open=True, doc="fx = fy (px)"),
-        "cx": Field(float, 320.0), "cy": Field(float, 240.0),
-        "width": Field(int, 640, 1, 100000), "height": Field(int, 480, 1, 100000),
-        "distortion": Field(list, [0.0] * 5, length=5, doc="k1 k2 p1 p2 k3"),
-        "noise_type": Field(str, "none", choices=("none", "uniform", "gaussian")),
-        "noise_amplitude": Field(float, 0.0, 0.0, 100.0, doc="px"),
-        "latency_frames": Field(int, 0, 0, 16),
+        "frame_rate": Setting(float, 25.0, 0.0, 1e4, low_open=True),
+        "focal_length": Setting(float, 900.0, 0.0, 1e6, low_open=True, doc="fx = fy (px)"),
+        "cx": Setting(float, 320.0), "cy": Setting(float, 240.0),
+        "width": Setting(int, 640, 1, 100000), "height": Setting(int, 480, 1, 100000),
+        "distortion": Setting(list, [0.0] * 5, length=5, doc="k1 k2 p1 p2 k3"),
+        "noise_type": Setting(str, "none", choices=("none", "uniform", "gaussian")),
+        "noise_amplitude": Setting(float, 0.0, 0.0, 100.0, doc="px"),
+        "latency_frames": Setting(int, 0, 0, 16),
         "left_position": _vec([-0.04, 0.035, -0.02], "camera centre (m, world)"),
         "right_position": _vec([0.04, 0.035, -0.02]),
         "look_at": _vec([0.0, 0.0, 0.1], "point both cameras aim at (m, world)"),
     },
-    "controller": {
-        "speed": Field(float, 0.025, 0.0, 10.0, low_open=True, doc="v0 on the surface (m/s)"),
-        "alpha1": Field(float, 0.4, 0.0, 1e3, low_open=True, doc="1/mm^2"),
-        "alpha2": Field(float, 0.3, 0.0, 1e3, low_open=True, doc="1/mm"),
-        "discretization": Field(str, "paper", choices=("paper", "exact")),
-        "heading_blend": Field(float, 0.0, 0.0, 1.0,
-                               doc="0: heading as commanded, 1: as measured (eq. 18)"),
-        "coherence": Field(str, "arc-length", choices=("arc-length", "none")),
-        "mode": Field(str, "trifocal", choices=("trifocal", "left-only", "trajectory")),
-        "tracking_gain": Field(float, 10.0, 0.0, 1e4),
-        "path_feedforward": Field(bool, True, doc="add the path's own image motion"),
-        "speed_loop": Field(float, 0.3, 0.0, 1.0,
-                            doc="0: v0 mapped open loop; > 0: speed loop on the left image"),
-    },
+    "controller": {},   # "name" and the named controller's declared settings (below)
     "calibration": {
-        "source": Field(str, "explicit", choices=("explicit", "truth")),
-        "focal_length": Field(float, 900.0, 0.0, 1e6, low_open=True),
-        "cx": Field(float, 320.0), "cy": Field(float, 240.0),
+        "source": Setting(str, "explicit", choices=("explicit", "truth")),
+        "focal_length": Setting(float, 900.0, 0.0, 1e6, low_open=True),
+        "cx": Setting(float, 320.0), "cy": Setting(float, 240.0),
         "left_translation": _vec([-0.04, 0.035, -0.02], "0t_L (m)"),
         "right_translation": _vec([0.04, 0.035, -0.02], "0t_R (m)"),
         "left_rotation": _vec([0.0, 0.0, 0.0], "0R_L as a rotation vector (rad)"),
         "right_rotation": _vec([0.0, 0.0, 0.0]),
-        "mirror_jacobian_inverse": Field(list, [[0.7071, 0.0], [0.0, 0.5]], length=2,
+        "mirror_jacobian_inverse": Setting(list, [[0.7071, 0.0], [0.0, 0.5]], length=2,
                                          doc="D^-1; default: a 45-degree mount"),
-        "working_distance": Field(float, 0.1, 0.0, 100.0, low_open=True, doc="m"),
-        "translation_error": Field(float, 0.0, 0.0, 1.0, doc="source = truth: relative error"),
-        "rotation_error_deg": Field(float, 0.0, 0.0, 45.0, doc="source = truth"),
-        "focal_error": Field(float, 0.0, 0.0, 0.9, doc="source = truth: relative error"),
+        "working_distance": Setting(float, 0.1, 0.0, 100.0, low_open=True, doc="m"),
+        "translation_error": Setting(float, 0.0, 0.0, 1.0, doc="source = truth: relative error"),
+        "rotation_error_deg": Setting(float, 0.0, 0.0, 45.0, doc="source = truth"),
+        "focal_error": Setting(float, 0.0, 0.0, 0.9, doc="source = truth: relative error"),
     },
     "hardware": {
-        "mirror": Field(str, "fmu", choices=("fmu", "emulator", "hardware"),
+        "mirror": Setting(str, "fmu", choices=("fmu", "emulator", "hardware"),
                         doc="the mirror block: the FMU, the virtual E-727, or a real E-727"),
-        "address": Field(str, "127.0.0.1:50000",
+        "address": Setting(str, "127.0.0.1:50000",
                          doc="the E-727: HOST:PORT (TCP), usb:SERIAL or rs232:PORT:BAUD"),
-        "axes": Field(list, ["1", "2"], length=2, doc="the controller's axis names"),
-        "unit_scale": Field(float, 1e-6, 0.0, 1.0, low_open=True, doc="rad per device unit"),
-        "safety_margin": Field(float, 0.02, 0.0, 0.5, doc="share of the travel kept free"),
+        "axes": Setting(list, ["1", "2"], length=2, doc="the controller's axis names"),
+        "unit_scale": Setting(float, 1e-6, 0.0, 1.0, low_open=True, doc="rad per device unit"),
+        "safety_margin": Setting(float, 0.02, 0.0, 0.5, doc="share of the travel kept free"),
     },
     "sweep": {},        # "section.key" = [values ...]: one case per combination
 }
 
 
+CONTROLLER_NAME = Setting(str, DEFAULT_CONTROLLER, choices=tuple(CONTROLLERS),
+                          doc="the control law (see docs/controllers.md)")
+
+
 @dataclass
 class Scenario:
-    """A validated scenario: ``data[section][key]`` with every default filled in."""
+    """A validated scenario: ``data[section][key]`` with every default filled in.
+
+    ``given`` is what the file and the overrides said, before defaults (overrides apply to it,
+    so that switching ``controller.name`` does not carry the other controller's defaults).
+    """
 
     name: str
     data: dict[str, dict[str, Any]]
     source: Path | None = None
+    given: dict[str, Any] | None = None
+
+    def __post_init__(self) -> None:
+        if self.given is None:
+            self.given = copy.deepcopy(self.data)
 
     def __getitem__(self, section: str) -> dict[str, Any]:
         return self.data[section]
@@ -148,13 +143,23 @@ class Scenario:
         return [(combo, self.with_overrides(combo, drop_sweep=True)) for combo in combos]
 
     def with_overrides(self, overrides: dict[str, Any], drop_sweep: bool = False) -> Scenario:
-        data = copy.deepcopy(self.data)
+        """This scenario with ``{"section.key": value}`` set (validated again)."""
+        given = copy.deepcopy(self.given)
         if drop_sweep:
-            data["sweep"] = {}
+            given["sweep"] = {}
         for dotted, value in overrides.items():
             section, key = _split_key(dotted)
-            data.setdefault(section, {})[key] = value
-        return Scenario(self.name, validate(data), self.source)
+            tables = [section]
+            if section == "controller" and "." in key:  # controller.paper.alpha1
+                table, key = key.split(".", 1)
+                tables.append(table)
+            where = given
+            for table in tables:
+                where = where.setdefault(table, {})
+                if not isinstance(where, dict):
+                    raise ScenarioError(f"scenario [{table}] must be a table, got {where!r}")
+            where[key] = value
+        return Scenario(self.name, validate(given), self.source, given)
 
 
 def _split_key(dotted: str) -> tuple[str, str]:
@@ -164,7 +169,7 @@ def _split_key(dotted: str) -> tuple[str, str]:
     return section, key
 
 
-def _check_value(where: str, spec: Field, value: Any) -> Any:
+def _check_value(where: str, spec: Setting, value: Any) -> Any:
     kinds = spec.kind if isinstance(spec.kind, tuple) else (spec.kind,)
     if float in kinds and isinstance(value, int) and not isinstance(value, bool):
         value = float(value)
@@ -187,6 +192,46 @@ def _check_value(where: str, spec: Field, value: Any) -> Any:
     return value
 
 
+PASS_THROUGH = ("mirror", "target", "sweep")   # checked against the FMUs / expanded later
+
+
+def section_fields(section: str, given: dict[str, Any]) -> dict[str, Setting]:
+    """The keys of a section; for ``controller`` the named controller's declared settings."""
+    if section != "controller":
+        return SCHEMA[section]
+    name = _check_value("controller.name", CONTROLLER_NAME, given.get("name", DEFAULT_CONTROLLER))
+    return {"name": CONTROLLER_NAME, **controller_settings(name)}
+
+
+def _controller_section(given: dict[str, Any]) -> dict[str, Any]:
+    """``[controller]``: ``name``, that controller's settings, and optionally one sub-table per
+    registered controller (``[controller.paper]``) with its settings for this scene; the
+    named controller gets its defaults, then its sub-table, then the flat keys."""
+    tables = {k: v for k, v in given.items() if k in CONTROLLERS}
+    for name, table in tables.items():
+        if not isinstance(table, dict):
+            raise ScenarioError(f"scenario [controller.{name}] must be a table, got {table!r}")
+        _check_keys(f"controller.{name}", table, controller_settings(name), name)
+        for key, value in table.items():
+            _check_value(f"controller.{name}.{key}", controller_settings(name)[key], value)
+    flat = {k: v for k, v in given.items() if k not in tables}
+    fields = section_fields("controller", flat)
+    _check_keys("controller", flat, fields, flat.get("name", DEFAULT_CONTROLLER))
+    merged = {**tables.get(flat.get("name", DEFAULT_CONTROLLER), {}), **flat}
+    return {key: _check_value(f"controller.{key}", spec,
+                              merged.get(key, copy.deepcopy(spec.default)))
+            for key, spec in fields.items()}
+
+
+def _check_keys(where: str, given: dict[str, Any], fields: dict[str, Setting],
+                controller: str | None = None) -> None:
+    extra = set(given) - set(fields)
+    if extra:
+        of = f" of controller '{controller}'" if controller else ""
+        raise ScenarioError(f"scenario {where}.{sorted(extra)[0]} is not a known key{of}; "
+                            f"expected one of {sorted(fields)}")
+
+
 def validate(raw: dict[str, Any]) -> dict[str, dict[str, Any]]:
     """Check every section and key; return the data with defaults filled in."""
     unknown = set(raw) - set(SCHEMA)
@@ -194,20 +239,19 @@ def validate(raw: dict[str, Any]) -> dict[str, dict[str, Any]]:
         raise ScenarioError(f"scenario has unknown section(s) {sorted(unknown)}; "
                             f"expected {sorted(SCHEMA)}")
     data: dict[str, dict[str, Any]] = {}
-    for section, fields in SCHEMA.items():
+    for section in SCHEMA:
         given = raw.get(section, {})
         if not isinstance(given, dict):
             raise ScenarioError(f"scenario [{section}] must be a table, got {given!r}")
-        if not fields:  # pass-through sections
+        if section in PASS_THROUGH:
             data[section] = dict(given)
-            continue
-        extra = set(given) - set(fields)
-        if extra:
-            raise ScenarioError(f"scenario {section}.{sorted(extra)[0]} is not a known key; "
-                                f"expected one of {sorted(fields)}")
-        data[section] = {key: _check_value(f"{section}.{key}", spec,
-                                           given.get(key, copy.deepcopy(spec.default)))
-                         for key, spec in fields.items()}
+        elif section == "controller":
+            data[section] = _controller_section(given)
+        else:
+            _check_keys(section, given, SCHEMA[section])
+            data[section] = {key: _check_value(f"{section}.{key}", spec,
+                                               given.get(key, copy.deepcopy(spec.default)))
+                             for key, spec in SCHEMA[section].items()}
     _check_sweep(data)
     _check_relations(data)
     return data
@@ -216,13 +260,16 @@ def validate(raw: dict[str, Any]) -> dict[str, dict[str, Any]]:
 def _check_sweep(data: dict[str, dict[str, Any]]) -> None:
     for dotted, values in data["sweep"].items():
         section, key = _split_key(dotted)
-        if section not in SCHEMA or (SCHEMA[section] and key not in SCHEMA[section]):
+        fields = {} if section not in SCHEMA or section in PASS_THROUGH else section_fields(
+            section, data[section])
+        if section not in SCHEMA or section == "sweep" or (
+                section not in PASS_THROUGH and key not in fields):
             raise ScenarioError(f"scenario sweep '{dotted}' names no known field")
         if not isinstance(values, list) or not values:
             raise ScenarioError(f"scenario sweep '{dotted}' must be a non-empty list")
-        if SCHEMA[section]:
+        if key in fields:
             for k, value in enumerate(values):
-                _check_value(f"sweep.{dotted}[{k}]", SCHEMA[section][key], value)
+                _check_value(f"sweep.{dotted}[{k}]", fields[key], value)
 
 
 def _check_relations(data: dict[str, dict[str, Any]]) -> None:
@@ -230,6 +277,11 @@ def _check_relations(data: dict[str, dict[str, Any]]) -> None:
     if s["step_size"] > s["duration"]:
         raise ScenarioError(f"scenario scenario.step_size must be <= scenario.duration "
                             f"({s['duration']:g}), got {s['step_size']:g}")
+    delay = s["loop_delay"] / s["step_size"]
+    if abs(delay - round(delay)) > 1e-6 * max(delay, 1.0):
+        raise ScenarioError(f"scenario scenario.loop_delay must be a multiple of "
+                            f"scenario.step_size ({s['step_size']:g} s), got "
+                            f"{s['loop_delay']:g}")
     period = 1.0 / data["cameras"]["frame_rate"]
     ratio = period / s["step_size"]
     if abs(ratio - round(ratio)) > 1e-6 * ratio:
@@ -268,7 +320,8 @@ def load_scenario(name_or_path: str | Path, overrides: dict[str, Any] | None = N
     except ScenarioError as error:
         raise ScenarioError(f"{path.name}: {error}") from None
     named = isinstance(raw.get("scenario"), dict) and "name" in raw["scenario"]
-    scenario = Scenario(data["scenario"]["name"] if named else path.stem, data, path)
+    scenario = Scenario(data["scenario"]["name"] if named else path.stem, data, path,
+                        copy.deepcopy(raw))
     return scenario.with_overrides(overrides) if overrides else scenario
 
 

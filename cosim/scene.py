@@ -31,7 +31,8 @@ class Scene:
     calibration: RoughCalibration
     initial_angles: np.ndarray            # (2,) rad: the beam on the path start (plus offset)
     marker_count: int                     # markers the path uses
-    frame_period: float
+    frame_period: float                   # s
+    speed: float = 0.025                  # v0 (m/s), the controller's
 
 
 def path_surface_coordinates(path: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -199,7 +200,8 @@ def build_scene(scenario: Scenario, fmu_paths: dict[str, Path]) -> Scene:
     finally:
         probe.close()
     return Scene({"mirror": dict(scenario["mirror"]), "target": target, **cameras}, calibration,
-                 angles, len(rho), 1.0 / scenario["cameras"]["frame_rate"])
+                 angles, len(rho), 1.0 / scenario["cameras"]["frame_rate"],
+                 scenario["controller"]["speed"])
 
 
 def _offset_start(markers: np.ndarray, probe: _MirrorProbe, offset: float) -> np.ndarray:

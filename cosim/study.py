@@ -61,7 +61,15 @@ import numpy as np
 from cosim.metrics import METRIC_KEYS
 from cosim.results import environment_info, write_atomic, write_json
 from cosim.runner import STATISTICS, run_jobs
-from cosim.scenario import SCHEMA, Scenario, ScenarioError, load_scenario, read_named_toml
+from cosim.scenario import (
+    PASS_THROUGH,
+    SCHEMA,
+    Scenario,
+    ScenarioError,
+    load_scenario,
+    read_named_toml,
+    section_fields,
+)
 
 __all__ = ["STUDY_DIR", "Study", "StudyError", "analyse_study", "case_at", "expand_cases",
            "format_study", "list_studies", "load_study", "read_cases", "run_study",
@@ -189,16 +197,19 @@ def _check_metrics(metrics: list) -> list[str]:
     return list(metrics)
 
 
-def _field(dotted: str, where: str) -> tuple[str, str]:
+def _field(dotted: str, where: str, scenario: Scenario | None = None) -> tuple[str, str]:
     section, _, key = dotted.partition(".")
-    if section not in SCHEMA or not key or (SCHEMA[section] and key not in SCHEMA[section]):
+    known = section in SCHEMA and bool(key) and section != "sweep"
+    if known and section not in PASS_THROUGH and scenario is not None:
+        known = key in section_fields(section, scenario[section])
+    if not known:
         raise StudyError(f"study {where} '{dotted}' names no known scenario field")
     return section, key
 
 
 def _check_grid(study: Study) -> None:
     for dotted, values in study.grid.items():
-        _field(dotted, "grid")
+        _field(dotted, "grid", study.scenario)
         if dotted in study.random:
             raise StudyError(f"study grid '{dotted}' is also drawn in [random]")
         if not isinstance(values, list) or not values:
@@ -445,7 +456,7 @@ def _run_cases(study: Study, out_dir: Path, todo: list[int], before: int, worker
     from tqdm import tqdm
 
     fmu = str(fmu_dir) if fmu_dir is not None else None
-    data = {**study.scenario.data}
+    data = copy.deepcopy(study.scenario.given)
     cases = _LazyJobs(study, data, fmu)
     _repair_log(out_dir / LOG)
     with open(out_dir / LOG, "a") as log, \

@@ -20,6 +20,7 @@ def run(fmu_paths: dict[str, Path]):
     cache: dict[tuple[str, str], RunResult] = {}
 
     def run_with(name: str = "paper-static-helix", **overrides: object) -> RunResult:
+        overrides.setdefault("controller__name", "paper")  # these tests are of the paper's law
         key = (name, repr(sorted(overrides.items())))
         if key not in cache:
             scenario = load_scenario(name, {k.replace("__", "."): v for k, v in overrides.items()})
@@ -69,14 +70,14 @@ def test_deformable_helix_converges(run) -> None:
 def test_saturated_mirror_is_reported_not_fatal(run) -> None:
     result = run(mirror__travel_limit=0.05)
     assert result.events.get("saturated", 0) > 0
-    assert result.status in ("failed", "timeout", "completed")
+    assert result.status in ("lost", "timeout", "incomplete", "completed")
 
 
 def test_spot_leaving_the_images_is_reported_not_fatal(run) -> None:
     # images cut at u = 300 (the principal point stays at 320): the spot leaves them at times
     result = run(cameras__width=300)
     assert result.events.get("lost_left", 0) + result.events.get("lost_right", 0) > 0
-    assert result.status in ("failed", "timeout", "completed")
+    assert result.status in ("lost", "timeout", "incomplete", "completed")
 
 
 def test_degenerate_directions_are_reported(run) -> None:

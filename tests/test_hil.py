@@ -104,7 +104,7 @@ def test_frequency_sweep_through_the_emulator_recovers_the_bandwidth(mirror_fmu:
 
 def test_static_helix_with_the_virtual_e727(fmu_paths: dict[str, Path]) -> None:
     # a 20 ms master step (two per frame) keeps the wall-clock loop well inside its deadlines
-    step = {"scenario.step_size": 0.02}
+    step = {"scenario.step_size": 0.02, "controller.name": "paper"}
     fmu = run_case(load_scenario("paper-static-helix", step), fmu_paths)
     hil = run_case(load_scenario("paper-static-helix", {**step, "hardware.mirror": "emulator"}),
                    fmu_paths)

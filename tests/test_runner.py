@@ -19,8 +19,8 @@ from cosim.scenario import SCENARIO_DIR, load_scenario
 HELIX = "paper-static-helix"
 CASE_FILES = ("timeseries.csv", "frames.csv", "summary.json", "paths.png", "errors.png",
               "speed.png", "path3d.png")
-SUMMARY_KEYS = {"scenario", "seed", "status", "events", "metrics", "metrics_converged",
-                "environment"}
+SUMMARY_KEYS = {"scenario", "seed", "controller", "status", "reason", "coverage", "events",
+                "metrics", "metrics_converged", "environment"}
 
 
 def lasersteer(*args: str) -> subprocess.CompletedProcess:
@@ -79,7 +79,7 @@ def test_summary_has_every_metric_and_statistic(single: tuple[Path, dict]) -> No
     assert summary["scenario"]["name"] == HELIX
     assert summary["scenario"]["data"] == load_scenario(HELIX).data
     assert summary["seed"] == 1
-    assert summary["status"] in ("completed", "timeout", "failed")
+    assert summary["status"] in ("completed", "incomplete", "timeout", "lost")
     assert summary["environment"]["packages"]["fmpy"]
     for table in ("metrics", "metrics_converged"):
         assert set(summary[table]) == set(METRIC_KEYS)
@@ -99,7 +99,7 @@ def test_csv_rows_match_the_run(single: tuple[Path, dict]) -> None:
     np.testing.assert_allclose(series["time"], step * np.arange(len(series["time"])), atol=1e-9)
     np.testing.assert_allclose(frames["time"], period * np.arange(len(frames["time"])),
                                atol=1e-9)
-    if summary["status"] == "failed":
+    if summary["status"] == "lost":
         assert len(series["time"]) == (len(frames["time"]) - 1) * steps_per_frame + 1
     if summary["status"] == "completed":
         assert len(series["time"]) == len(frames["time"]) * steps_per_frame + 1
@@ -177,15 +177,15 @@ def test_speed_sweep_in_one_process(tmp_path: Path, fmu_dir: Path,
 
 def test_gain_grid_in_worker_processes(tmp_path: Path, fmu_dir: Path,
                                        single: tuple[Path, dict]) -> None:
-    scenario = sweep_scenario(tmp_path, '"controller.alpha1" = [0.1, 0.4]\n'
-                                        '"controller.alpha2" = [0.05, 0.3]')
+    scenario = sweep_scenario(tmp_path, '"controller.lateral_gain" = [0.5, 1.0]\n'
+                                        '"controller.window" = [6, 8]')
     summary = run_scenario(scenario, tmp_path / "grid", fmu_dir=fmu_dir, workers=2,
                            progress=False)
     _, rows = read_table(tmp_path / "grid" / "table.csv")
-    grid = [(r["controller.alpha1"], r["controller.alpha2"]) for r in rows]
-    assert grid == [("0.1", "0.05"), ("0.1", "0.3"), ("0.4", "0.05"), ("0.4", "0.3")]
-    assert all(r["status"] in ("completed", "timeout", "failed") for r in rows)
-    # (0.4, 0.3) is the helix scenario's own gains: the same numbers as the single run
+    grid = [(r["controller.lateral_gain"], r["controller.window"]) for r in rows]
+    assert grid == [("0.5", "6"), ("0.5", "8"), ("1.0", "6"), ("1.0", "8")]
+    assert all(r["status"] in ("completed", "incomplete", "timeout", "lost") for r in rows)
+    # (1.0, 8) is the helix scenario's own settings: the same numbers as the single run
     assert summary["cases"][3]["metrics_converged"] == single[1]["metrics_converged"]
     assert_png(tmp_path / "grid" / "heatmap.png")
 
@@ -201,7 +201,7 @@ def test_a_case_that_raises_is_recorded_and_the_others_run(tmp_path: Path,
     assert bad["status"] == "error"
     assert "height must be in (0, diameter/2 = 0.015]" in bad["message"]
     assert "FmuCallError" in bad["message"]
-    assert good["status"] in ("completed", "timeout", "failed")
+    assert good["status"] in ("completed", "incomplete", "timeout", "lost")
     _, rows = read_table(tmp_path / "out" / "table.csv")
     assert [r["status"] for r in rows] == ["error", good["status"]]
     assert rows[0]["e_w_mm_rms"] == "nan" and "diameter/2" in rows[0]["message"]
@@ -247,7 +247,7 @@ def test_cli_run_prints_metrics_and_writes_results(tmp_path: Path, fmu_dir: Path
 
 def test_cli_bad_override_is_a_clear_error(tmp_path: Path) -> None:
     result = lasersteer("run", HELIX, "--out", str(tmp_path / "x"),
-                        "--set", "controller.alpha1=-1")
+                        "--set", "controller.name=paper", "--set", "controller.alpha1=-1")
     assert result.returncode == 1
     assert "lasersteer: error: scenario controller.alpha1 must be > 0, got -1.0" in result.stderr
     assert not (tmp_path / "x").exists()

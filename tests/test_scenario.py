@@ -135,9 +135,9 @@ def test_unknown_section(tmp_path: Path) -> None:
 
 
 def test_unknown_key(tmp_path: Path) -> None:
-    message = refused(tmp_path, "[controller]\nalpah1 = 0.4\n")
-    assert message.startswith("case.toml: scenario controller.alpah1 is not a known key; "
-                              "expected one of ['alpha1', 'alpha2', ")
+    message = refused(tmp_path, "[controller]\nname = 'paper'\nalpah1 = 0.4\n")
+    assert message.startswith("case.toml: scenario controller.alpah1 is not a known key of "
+                              "controller 'paper'; expected one of ['alpha1', 'alpha2', ")
 
 
 @pytest.mark.parametrize("section", ["controller", "scenario"])
@@ -158,8 +158,10 @@ def test_wrong_type(tmp_path: Path, text: str, message: str) -> None:
 
 
 @pytest.mark.parametrize(("text", "message"), [
-    ("[controller]\nalpha1 = -0.4\n", "scenario controller.alpha1 must be > 0, got -0.4"),
-    ("[controller]\nalpha2 = 0\n", "scenario controller.alpha2 must be > 0, got 0.0"),
+    ("[controller]\nname = 'paper'\nalpha1 = -0.4\n",
+     "scenario controller.alpha1 must be > 0, got -0.4"),
+    ("[controller]\nname = 'paper'\nalpha2 = 0\n",
+     "scenario controller.alpha2 must be > 0, got 0.0"),
     ("[controller]\nspeed = 11.0\n", "scenario controller.speed must be <= 10, got 11.0"),
     ("[cameras]\nlatency_frames = 17\n", "scenario cameras.latency_frames must be <= 16, got 17"),
     ("[cameras]\nnoise_amplitude = -1.0\n",
@@ -167,7 +169,7 @@ def test_wrong_type(tmp_path: Path, text: str, message: str) -> None:
     ("[path]\nrho_end = 1.2\n", "scenario path.rho_end must be <= 1, got 1.2"),
     ("[scenario]\nduration = 0.0\n", "scenario scenario.duration must be > 0, got 0.0"),
     ("[controller]\nspeed = nan\n", "scenario controller.speed must be finite, got nan"),
-    ("[controller]\ndiscretization = 'euler'\n",
+    ("[controller]\nname = 'paper'\ndiscretization = 'euler'\n",
      "scenario controller.discretization must be one of ['paper', 'exact'], got 'euler'"),
     ("[cameras]\nnoise_type = 'pink'\n",
      "scenario cameras.noise_type must be one of ['none', 'uniform', 'gaussian'], got 'pink'"),
@@ -179,7 +181,7 @@ def test_out_of_range(tmp_path: Path, text: str, message: str) -> None:
 
 
 def test_out_of_range_names_field_and_bound(tmp_path: Path) -> None:
-    message = refused(tmp_path, "[controller]\nalpha1 = -0.4\n")
+    message = refused(tmp_path, "[controller]\nname = 'paper'\nalpha1 = -0.4\n")
     assert "controller.alpha1" in message and "> 0" in message
 
 
@@ -188,11 +190,11 @@ def test_out_of_range_names_field_and_bound(tmp_path: Path) -> None:
      "scenario sweep 'controller.gain' names no known field"),
     ('[sweep]\n"controler.alpha1" = [0.1, 0.2]\n',
      "scenario sweep 'controler.alpha1' names no known field"),
-    ('[sweep]\n"controller.alpha1" = []\n',
+    ('[controller]\nname = "paper"\n[sweep]\n"controller.alpha1" = []\n',
      "scenario sweep 'controller.alpha1' must be a non-empty list"),
-    ('[sweep]\n"controller.alpha1" = 0.4\n',
+    ('[controller]\nname = "paper"\n[sweep]\n"controller.alpha1" = 0.4\n',
      "scenario sweep 'controller.alpha1' must be a non-empty list"),
-    ('[sweep]\n"controller.alpha1" = [0.1, -0.2]\n',
+    ('[controller]\nname = "paper"\n[sweep]\n"controller.alpha1" = [0.1, -0.2]\n',
      "scenario sweep.controller.alpha1[1] must be > 0, got -0.2"),
     ('[sweep]\n"path.kind" = ["line", "zigzag"]\n',
      "scenario sweep.path.kind[1] must be one of ['spherical-helix', 'circle', 'line', 'sine', "
@@ -335,18 +337,22 @@ def test_parse_override_needs_an_equals_sign() -> None:
 
 
 def test_overrides_apply_and_validate() -> None:
-    overrides = dict(parse_override(t) for t in ("controller.alpha1=0.5", "scenario.duration=3",
+    overrides = dict(parse_override(t) for t in ("controller.name=paper",
+                                                 "controller.alpha1=0.5", "scenario.duration=3",
                                                  "mirror.travel_limit=0.1"))
     scenario = load_scenario("paper-static-helix", overrides)
     assert scenario["controller"]["alpha1"] == 0.5
     assert scenario["scenario"]["duration"] == 3.0  # an int made a float
     assert scenario["mirror"]["travel_limit"] == 0.1
-    assert load_scenario("paper-static-helix")["controller"]["alpha1"] == 0.4  # not shared
+    paper = load_scenario("paper-static-helix", {"controller.name": "paper"})
+    assert paper["controller"]["alpha1"] == 0.4  # not shared
 
 
 @pytest.mark.parametrize(("overrides", "message"), [
-    ({"controller.alpha1": -0.4}, "scenario controller.alpha1 must be > 0, got -0.4"),
-    ({"controller.alpah1": 0.4}, "scenario controller.alpah1 is not a known key; "),
+    ({"controller.name": "paper", "controller.alpha1": -0.4},
+     "scenario controller.alpha1 must be > 0, got -0.4"),
+    ({"controller.name": "paper", "controller.alpah1": 0.4},
+     "scenario controller.alpah1 is not a known key of controller 'paper'; "),
     ({"controler.alpha1": 0.4}, "scenario has unknown section(s) ['controler']; "),
     ({"alpha1": 0.4}, "override 'alpha1' must be written section.key=value"),
     ({"scenario.step_size": 0.003},

@@ -39,6 +39,7 @@ metrics = ["e_w_mm", "e_L_px"]
 [set]
 "scenario.duration" = 1.0
 "calibration.source" = "truth"
+"controller.name" = "paper"
 
 [grid]
 "controller.alpha1" = [0.3, 0.4]
@@ -151,7 +152,7 @@ metrics = ["e_w_mm"]
     bad, good = read_cases(tmp_path / "out")
     assert bad["status"] == "error" and "diameter/2" in bad["message"]
     assert "FmuCallError" in bad["message"] and bad["metrics"]["e_w_mm"]["rms"] is None
-    assert good["status"] in ("completed", "timeout", "failed")
+    assert good["status"] in ("completed", "incomplete", "timeout", "lost")
     assert summary["statuses"] == {"error": 1, good["status"]: 1}
     row = (tmp_path / "out" / TABLE).read_text().splitlines()[1]
     assert ",error," in row and "diameter/2" in row
@@ -173,9 +174,11 @@ BAD = [
     ('[study]\nscenario = "paper-static-helix"\nmetrics = ["e_x"]\n', "study.metrics[0]"),
     ('[study]\nscenario = "paper-static-helix"\n[grid]\n"controller.gain" = [1]\n',
      "grid 'controller.gain' names no known scenario field"),
-    ('[study]\nscenario = "paper-static-helix"\n[grid]\n"controller.alpha1" = [0.1, -0.1]\n',
+    ('[study]\nscenario = "paper-static-helix"\n[set]\n"controller.name" = "paper"\n'
+     '[grid]\n"controller.alpha1" = [0.1, -0.1]\n',
      "grid.controller.alpha1[1]: scenario controller.alpha1 must be > 0, got -0.1"),
-    ('[study]\nscenario = "paper-static-helix"\n[grid]\n"controller.alpha1" = []\n',
+    ('[study]\nscenario = "paper-static-helix"\n[set]\n"controller.name" = "paper"\n'
+     '[grid]\n"controller.alpha1" = []\n',
      "grid.controller.alpha1 must be a non-empty list"),
     ('[study]\nscenario = "paper-static-helix"\n[random."cameras.noise_amplitude"]\n'
      'distribution = "cauchy"\n', "random.cameras.noise_amplitude.distribution must be one of"),

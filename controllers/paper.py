@@ -1,4 +1,5 @@
-"""The controller block: one call per camera frame, from the two images to a mirror command.
+"""The paper's controller (``paper``): one call per camera frame, from the two images to a mirror
+command.
 
 Per image: the path curve through the projected markers, the 2D path-following law (its heading
 is a state of the controller), then the trifocal mapping of the two image velocities to the
@@ -14,60 +15,51 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Literal
 
 import numpy as np
 
 from controllers.path import PathCurve
-from controllers.path_following import Discretization, frenet_state, path_following_step
+from controllers.path_following import frenet_state, path_following_step
+from controllers.protocol import SIDES, Command, ControllerContext, Observation
+from controllers.settings import setting
 from controllers.trifocal import RoughCalibration, beam_rate, epipolar_crossing
 
-__all__ = ["Command", "ControllerSettings", "Observation", "PathFollowingController"]
+__all__ = ["PaperController", "PaperSettings"]
 
-Mode = Literal["trifocal", "left-only", "trajectory"]
-SIDES = ("left", "right")
 TRACKING_MARGIN_PX = 10.0  # a spot must be this much closer to another branch to jump
 
 
 @dataclass(frozen=True)
-class ControllerSettings:
-    """Gains and choices of the law. Lengths of the law in mm, speed in m/s."""
+class PaperSettings:
+    """Gains and choices of the paper's law. Lengths of the law in mm, speed in m/s."""
 
-    speed: float = 0.025                  # v0 on the surface (m/s)
-    alpha1: float = 0.4                   # 1/mm^2
-    alpha2: float = 0.3                   # 1/mm
-    discretization: Discretization = "paper"
-    heading_blend: float = 0.0            # 0: heading as commanded; 1: as measured (eq. 18)
-    coherence: Literal["arc-length", "none"] = "arc-length"
-    mode: Mode = "trifocal"
-    travel_limit: float = 0.026           # rad, the mirror's travel (commands are clamped)
-    tracking_gain: float = 10.0           # 1/s, trajectory baseline only
-    degenerate_crossing: float = 0.1      # below this share across the epipolar line: report
-    path_feedforward: bool = True         # add the path's own image motion (deforming target)
-    speed_loop: float = 0.3               # 0: open loop; else how fast the measured left-image
-                                          # speed corrects the mapping's gain (per frame)
-
-
-@dataclass(frozen=True)
-class Observation:
-    """What the controller sees at a frame: spots and path markers (px), mirror angles (rad)."""
-
-    time: float
-    spots: dict[str, np.ndarray]          # side -> (2,) px
-    visible: dict[str, bool]
-    markers: dict[str, np.ndarray]        # side -> (N, 2) px
-    angles: np.ndarray                    # (2,) measured mirror tilts
-
-
-@dataclass
-class Command:
-    """The mirror command for the next frame period, and what happened."""
-
-    target: np.ndarray                    # (2,) rad, like MOV
-    velocity: np.ndarray                  # (2,) rad/s >= 0, like VEL
-    finished: bool = False
-    events: list[str] = field(default_factory=list)
-    diagnostics: dict[str, float] = field(default_factory=dict)
+    speed: float = setting(0.025, low=0.0, high=10.0, low_open=True, unit="m/s",
+                           doc="v0, the spot's speed on the surface")
+    alpha1: float = setting(0.4, low=0.0, high=1e3, low_open=True, unit="1/mm^2",
+                            doc="distance gain of the chained-form feedback (eq. 4)")
+    alpha2: float = setting(0.3, low=0.0, high=1e3, low_open=True, unit="1/mm",
+                            doc="heading gain of the chained-form feedback (eq. 4)")
+    discretization: str = setting("paper", choices=("paper", "exact"),
+                                  doc="paper: turn, then move straight (eq. 7); exact: move "
+                                      "along the chord of the arc")
+    heading_blend: float = setting(0.0, low=0.0, high=1.0,
+                                   doc="0: heading as commanded; 1: as measured (eq. 18)")
+    coherence: str = setting("arc-length", choices=("arc-length", "none"),
+                             doc="right-image speed from the two curves' arc length per "
+                                 "marker (arc-length) or from v0 alone (none)")
+    mode: str = setting("trifocal", choices=("trifocal", "left-only", "trajectory"),
+                        doc="trifocal: the paper's law; left-only: the 2D law in the left "
+                            "image; trajectory: time-parameterized tracking (paper Fig. 1)")
+    tracking_gain: float = setting(10.0, low=0.0, high=1e4, unit="1/s",
+                                   doc="proportional gain of the trajectory baseline")
+    degenerate_crossing: float = setting(0.1, low=0.0, high=1.0,
+                                         doc="below this share of the image velocity across "
+                                             "the mirror's epipolar line: a degenerate event")
+    path_feedforward: bool = setting(True, doc="add the path's own image motion (deforming "
+                                               "target)")
+    speed_loop: float = setting(0.3, low=0.0, high=1.0,
+                                doc="0: v0 mapped open loop; > 0: how fast the measured "
+                                    "left-image speed corrects the mapping's gain (per frame)")
 
 
 @dataclass
@@ -79,22 +71,22 @@ class _ImageState:
     turn: float = 0.0                     # omega T of the last step (rad)
 
 
-class PathFollowingController:
+class PaperController:
     """The paper's 3D path-following law with a simplified trifocal constraint.
 
     Parameters
     ----------
-    settings : ControllerSettings
-    calibration : RoughCalibration
-    frame_period : float
-        T, the camera frame period (s).
+    settings : PaperSettings
+    context : ControllerContext
+        The rough calibration, the frame period T (s) and the mirror's travel (rad).
     """
 
-    def __init__(self, settings: ControllerSettings, calibration: RoughCalibration,
-                 frame_period: float):
+    def __init__(self, settings: PaperSettings, context: ControllerContext):
+        calibration: RoughCalibration = context.calibration
         self.settings = settings
         self.calibration = calibration
-        self.period = frame_period
+        self.period = context.frame_period
+        self.travel_limit = context.travel_limit
         self.fundamentals = {s: calibration.fundamental(s) for s in SIDES}
         self.mm_per_px = {s: calibration.mm_per_px(s) for s in SIDES}
         self.images = {s: _ImageState() for s in SIDES}
@@ -266,7 +258,7 @@ class PathFollowingController:
 
     def _command(self, rates: np.ndarray, events: list[str], diag: dict,
                  finished: bool) -> Command:
-        limit = self.settings.travel_limit
+        limit = self.travel_limit
         target = self.command_angles + rates * self.period
         if np.any(np.abs(target) > limit):
             events.append("saturated")
