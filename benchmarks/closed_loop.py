@@ -14,7 +14,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import cosim.closed_loop as closed_loop  # noqa: E402
-from controllers.controller import PathFollowingController  # noqa: E402
+from controllers.learned_jacobian import LearnedJacobianController  # noqa: E402
 from cosim.master import CoSimulation  # noqa: E402
 from cosim.scenario import load_scenario  # noqa: E402
 from cosim.scene import build_scene  # noqa: E402
@@ -46,7 +46,7 @@ def instrument() -> Timer:
     """Time the plant steps, the controller and the ground-truth metrics of every run."""
     timer = Timer()
     timer.wrap(CoSimulation, "step", "FMPy plant steps")
-    timer.wrap(PathFollowingController, "step", "controller")
+    timer.wrap(LearnedJacobianController, "step", "controller")
     timer.wrap(closed_loop, "_frame_record", "ground-truth metrics")
     return timer
 
