@@ -3,6 +3,13 @@
 ``FmuBlock`` wraps ``fmpy.fmi2.FMU2Slave`` with name-based access, batched value references,
 log capture and typed errors, so that the master, the tests and the benchmarks never deal with
 value references or ctypes arrays.
+
+Every FMI function that returns a status is called on the raw ctypes function of the loaded
+library and its status goes through one check, ``FmuBlock._check``: fmi2Discard raises
+``FmuDiscard``, fmi2Error and fmi2Fatal (and anything else above fmi2Warning) raise
+``FmuCallError``, and an optional ``call_logger`` sees every call with its status. The fast
+readers and writers call the raw functions themselves and enter the check only when the status
+is not fmi2OK or a call logger is set, so the hot path costs one comparison per call.
 """
 
 from __future__ import annotations
@@ -16,7 +23,6 @@ from pathlib import Path
 
 import numpy as np
 from fmpy import extract, read_model_description
-from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (
     FMU2Slave,
     fmi2Boolean,
@@ -24,15 +30,24 @@ from fmpy.fmi2 import (
     fmi2CallbackFreeMemoryTYPE,
     fmi2CallbackFunctions,
     fmi2CallbackLoggerTYPE,
+    fmi2FMUstate,
     fmi2Integer,
     fmi2Real,
     fmi2ValueReference,
 )
 
-__all__ = ["FmuBlock", "FmuCallError", "LogMessage"]
+__all__ = ["CallLogger", "FmuBlock", "FmuCallError", "FmuDiscard", "LogMessage"]
 
 Value = float | int | bool
 _STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
+_DISCARD = 2
+
+#: Called after every FMI call with (function name, arguments after the component, status name).
+CallLogger = Callable[[str, tuple, str], None]
+
+
+def _status_name(status: int) -> str:
+    return _STATUS[status] if 0 <= status < len(_STATUS) else f"status {status}"
 _libc = ctypes.CDLL(None)
 _libc.calloc.restype = ctypes.c_void_p
 _libc.calloc.argtypes = [ctypes.c_size_t, ctypes.c_size_t]
@@ -63,6 +78,12 @@ class FmuCallError(RuntimeError):
         self.messages = list(messages)
 
 
+class FmuDiscard(FmuCallError):  # noqa: N818 (named after the status: discard is no error)
+    """An FMI call returned fmi2Discard: the FMU did not do what was asked (e.g. a step it could
+    not complete), but the instance is not broken; a master may retry, e.g. with a shorter step
+    or from a saved state."""
+
+
 class FmuBlock:
     """One instance of an FMU, set up, stepped and read by name.
 
@@ -75,11 +96,17 @@ class FmuBlock:
     parameters : mapping, optional
         Start values by variable name, applied before initialization.
     debug_logging : bool
-        Turn the FMU's event and call logging on.
+        Turn the FMU's debug logging on with its default categories (events, warnings and
+        errors); tracing of every call is the FMU's ``logCalls`` category, enabled only by name
+        (``set_debug_logging(True, ["logCalls"])``).
+    call_logger : callable, optional
+        Called after every FMI call with (function, arguments, status name); also settable later
+        as the attribute ``call_logger``.
     """
 
     def __init__(self, fmu_path: str | Path, instance_name: str,
-                 parameters: Mapping[str, Value] | None = None, *, debug_logging: bool = False):
+                 parameters: Mapping[str, Value] | None = None, *, debug_logging: bool = False,
+                 call_logger: CallLogger | None = None):
         self.fmu_path = Path(fmu_path)
         self.instance_name = instance_name
         self.model_description = read_model_description(str(self.fmu_path))
@@ -97,16 +124,32 @@ class FmuBlock:
         self._callbacks = self._make_callbacks()
         self._slave.instantiate(callbacks=self._callbacks, loggingOn=debug_logging)
         self._component = self._slave.component
+        self._dll = self._slave.dll  # raw ctypes functions (FMPy set their argtypes)
+        self.call_logger = call_logger
         self.time = 0.0
 
-    # ---- the one place that calls FMI functions ----
+    # ---- the one place that checks FMI calls ----
 
-    def _call(self, function: str, *args: object) -> None:
-        try:
-            getattr(self._slave, function)(*args)
-        except FMICallException as error:
-            raise FmuCallError(self.instance_name, function, _STATUS[error.status],
-                               self.messages) from None
+    def _call(self, function: str, *args: object) -> int:
+        """Call FMI ``function`` on this instance with ``args`` and check its status."""
+        status = getattr(self._dll, function)(self._component, *args)
+        if status or self.call_logger is not None:
+            self._check(function, status, args)
+        return status
+
+    def _check(self, function: str, status: int, args: tuple = ()) -> None:
+        """The status check of every FMI call: log it if asked, raise on discard or worse."""
+        if self.call_logger is not None:
+            self.call_logger(function, args, _status_name(status))
+        if status <= 1:  # fmi2OK, fmi2Warning (the warning is in self.messages)
+            return
+        error = FmuDiscard if status == _DISCARD else FmuCallError
+        raise error(self.instance_name, function, _status_name(status), self.messages)
+
+    def set_debug_logging(self, on: bool, categories: Sequence[str] = ()) -> None:
+        """``fmi2SetDebugLogging``: no categories means the FMU's defaults (no call tracing)."""
+        names = (ctypes.c_char_p * max(len(categories), 1))(*[c.encode() for c in categories])
+        self._call("fmi2SetDebugLogging", fmi2Boolean(on), len(categories), names)
 
     def _make_callbacks(self) -> fmi2CallbackFunctions:
         def log(_env: object, name: bytes, status: int, category: bytes, message: bytes) -> None:
@@ -138,21 +181,25 @@ class FmuBlock:
 
     def enter_initialization(self, start_time: float = 0.0, stop_time: float | None = None) -> None:
         """Set up the experiment, apply the parameters and enter initialization mode."""
-        self._call("setupExperiment", None, start_time, stop_time)
+        self._call("fmi2SetupExperiment", 0, 0.0, start_time, stop_time is not None,
+                   0.0 if stop_time is None else stop_time)
         self.set(self.parameters)
-        self._call("enterInitializationMode")
+        self._call("fmi2EnterInitializationMode")
         self.time = start_time
 
     def exit_initialization(self) -> None:
-        self._call("exitInitializationMode")
+        self._call("fmi2ExitInitializationMode")
 
     def do_step(self, t: float, h: float) -> None:
         """Advance from communication point ``t`` (s) by ``h`` (s)."""
-        self._call("fmi2DoStep", self._component, t, h, 1)
+        self._call("fmi2DoStep", t, h, 1)
         self.time = t + h
 
     def terminate(self) -> None:
-        self._call("terminate")
+        self._call("fmi2Terminate")
+
+    def reset(self) -> None:
+        self._call("fmi2Reset")
 
     def close(self) -> None:
         """Free the instance and remove its unpacked files."""
@@ -178,13 +225,12 @@ class FmuBlock:
             vrs, vals = by_type.setdefault(var.type, ([], []))
             vrs.append(var.valueReference)
             vals.append(value)
+        ctype = {"Real": (fmi2Real, float), "Integer": (fmi2Integer, int),
+                 "Boolean": (fmi2Boolean, bool)}
         for type_name, (vrs, vals) in by_type.items():
-            if type_name == "Real":
-                self._call("setReal", vrs, [float(v) for v in vals])
-            elif type_name == "Integer":
-                self._call("setInteger", vrs, [int(v) for v in vals])
-            else:
-                self._call("setBoolean", vrs, [bool(v) for v in vals])
+            kind, cast = ctype[type_name]
+            self._call(f"fmi2Set{type_name}", (fmi2ValueReference * len(vrs))(*vrs), len(vrs),
+                       (kind * len(vals))(*[cast(v) for v in vals]))
 
     def get(self, names: Sequence[str]) -> np.ndarray:
         """Values of ``names`` as a float64 array (Booleans as 0/1)."""
@@ -208,9 +254,8 @@ class FmuBlock:
             out = np.empty(len(names))
             for function, vrs, n, view, positions, values in groups:
                 status = function(component, vrs, n, values)
-                if status > 1:
-                    raise FmuCallError(self.instance_name, function.__name__, _STATUS[status],
-                                       self.messages)
+                if status or self.call_logger is not None:
+                    self._check(function.__name__, status, (vrs, n, values))
                 out[positions] = view
             return out
 
@@ -232,9 +277,8 @@ class FmuBlock:
             for function, vrs, n, view, positions, array in groups:
                 view[:] = given[positions]  # numpy casts to int for Integer/Boolean arrays
                 status = function(component, vrs, n, array)
-                if status > 1:
-                    raise FmuCallError(self.instance_name, function.__name__, _STATUS[status],
-                                       self.messages)
+                if status or self.call_logger is not None:
+                    self._check(function.__name__, status, (vrs, n, array))
 
         return write
 
@@ -258,20 +302,24 @@ class FmuBlock:
 
     def get_state(self) -> bytes:
         """The serialized FMU state (time, variables and internal states)."""
-        state = self._slave.getFMUstate()
+        state = fmi2FMUstate()
+        self._call("fmi2GetFMUstate", ctypes.byref(state))
         try:
-            return bytes(self._slave.serializeFMUstate(state))
+            size = ctypes.c_size_t()
+            self._call("fmi2SerializedFMUstateSize", state, ctypes.byref(size))
+            buffer = ctypes.create_string_buffer(size.value)
+            self._call("fmi2SerializeFMUstate", state, buffer, size)
+            return buffer.raw
         finally:
-            self._slave.freeFMUstate(state)
+            self._call("fmi2FreeFMUstate", ctypes.byref(state))
 
     def set_state(self, serialized: bytes) -> None:
         """Restore a state taken by ``get_state`` (of this model)."""
+        data = bytes(serialized)
+        buffer = ctypes.create_string_buffer(data, len(data))
+        state = fmi2FMUstate()
+        self._call("fmi2DeSerializeFMUstate", buffer, len(data), ctypes.byref(state))
         try:
-            state = self._slave.deSerializeFMUstate(bytes(serialized))
-        except FMICallException as error:
-            raise FmuCallError(self.instance_name, "fmi2DeSerializeFMUstate",
-                               _STATUS[error.status], self.messages) from None
-        try:
-            self._call("setFMUstate", state)
+            self._call("fmi2SetFMUstate", state)
         finally:
-            self._slave.freeFMUstate(state)
+            self._call("fmi2FreeFMUstate", ctypes.byref(state))

@@ -22,7 +22,11 @@ typedef struct {
 /* Weight of the deformed shape: 0 at t = 0, 1 at half the period, (1 - cos) / 2 in between. */
 static double deformation_weight(const Variables *v, double t) {
     if (v->deformation_period <= 0.0) return 0.0;
-    return 0.5 * (1.0 - cos(TWO_PI * t / v->deformation_period));
+    double cycles = t / v->deformation_period;
+    /* past 2^52 periods (or a denormal period) the phase has no digits left and t / T may
+     * overflow: take it from the remainder instead, so that the weight stays finite */
+    if (!(fabs(cycles) <= 0x1p52)) cycles = fmod(t, v->deformation_period) / v->deformation_period;
+    return 0.5 * (1.0 - cos(TWO_PI * cycles));
 }
 
 static Geometry current_geometry(const ModelInstance *inst) {
@@ -196,22 +200,37 @@ static void update_markers(ModelInstance *inst, const Geometry *g) {
 /* ---- hooks ---- */
 
 /* A cap needs 0 < height <= diameter / 2: flatter than a hemisphere, so that the part z >= 0 is
- * a graph over the footprint disk. */
+ * a graph over the footprint disk; and a finite sphere radius (a height so small that
+ * (R^2 + H^2) / (2H) overflows leaves no geometry to compute). NaN fails every comparison. */
 static fmi2Status check_cap(ModelInstance *inst, const char *height_name, double height,
                             const char *diameter_name, double diameter) {
-    if (!(height > 0.0) || height > 0.5 * diameter) {
+    if (!(height > 0.0 && height <= 0.5 * diameter)) {
         log_error(inst, "%s must be in (0, %s/2 = %.16g] for the sphere cap (shape = 0), "
                         "got %.16g", height_name, diameter_name, 0.5 * diameter, height);
+        return fmi2Error;
+    }
+    double r = 0.5 * diameter, sphere = (r * r + height * height) / (2.0 * height);
+    if (!isfinite(sphere)) {
+        log_error(inst, "%s = %.16g m is too small for the sphere cap (shape = 0) of %s %.16g m: "
+                        "its sphere radius (R^2 + H^2) / (2H) overflows", height_name, height,
+                  diameter_name, diameter);
         return fmi2Error;
     }
     return fmi2OK;
 }
 
+/* The comparisons are written so that NaN fails them (a NaN comparison is false). */
 fmi2Status model_validate(ModelInstance *inst) {
     const Variables *v = &inst->d.v;
-    if (v->marker_count > MARKER_COUNT) {
+    if (!(v->marker_count >= 0 && v->marker_count <= MARKER_COUNT)) {
         log_error(inst, "marker_count must be in [0, %d] (the markers built into this FMU), "
                         "got %d", MARKER_COUNT, (int)v->marker_count);
+        return fmi2Error;
+    }
+    Vec3 rotation = vec3(v->rotation_x, v->rotation_y, v->rotation_z);
+    if (!isfinite(vec3_norm(rotation))) {
+        log_error(inst, "rotation must be a rotation vector of finite length |rotation| (rad), "
+                        "got (%.16g, %.16g, %.16g)", rotation.x, rotation.y, rotation.z);
         return fmi2Error;
     }
     if (v->shape != SHAPE_SPHERE_CAP) return fmi2OK;
@@ -227,9 +246,10 @@ fmi2Status model_validate(ModelInstance *inst) {
 
 void model_initialize(ModelInstance *inst) {
     const Variables *v = &inst->d.v;
-    static const char *names[] = {"sphere cap", "plane", "saddle"};
+    static const char *names[] = {"sphere cap", "plane", "saddle", "unknown shape"};
+    unsigned int shape = (unsigned int)v->shape <= SHAPE_SADDLE ? (unsigned int)v->shape : 3u;
     log_event(inst, "%s: diameter %.16g m, height %.16g m, deforming to %.16g m, %.16g m with "
-                    "period %.16g s; %d markers", names[v->shape], v->diameter, v->height,
+                    "period %.16g s; %d markers", names[shape], v->diameter, v->height,
               v->deformed_diameter, v->deformed_height, v->deformation_period,
               (int)v->marker_count);
 }
@@ -252,4 +272,11 @@ void model_calculate_outputs(ModelInstance *inst) {
     v->height_now = g.height;
     update_spot(inst, &g);
     update_markers(inst, &g);
+}
+
+/* Nothing but the time and the variables, which the core checks; no internal states. */
+fmi2Status model_check_state(ModelInstance *inst, const char *function) {
+    (void)inst;
+    (void)function;
+    return fmi2OK;
 }

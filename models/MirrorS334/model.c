@@ -1,5 +1,6 @@
 /* MirrorS334: PI S-334 tip/tilt mirror on an E-727 in closed loop, and its reflection optics.
  * Equations and units: README.md beside this file. */
+#include <float.h>
 #include <string.h>
 #include "fmu_instance.h"
 #include "vec3.h"
@@ -104,18 +105,27 @@ static Vec3 rest_normal(const Variables *v) {
     return mat3_apply(&r, vec3(0, 0, 1));
 }
 
+/* The comparisons are written so that NaN fails them (a NaN comparison is false). */
 fmi2Status model_validate(ModelInstance *inst) {
     const Variables *v = &inst->d.v;
     Vec3 laser = vec3(v->laser_dir_x, v->laser_dir_y, v->laser_dir_z);
-    if (vec3_norm(laser) < 1e-12) {
-        log_error(inst, "laser_dir must be a non-zero vector, got (%.16g, %.16g, %.16g)",
-                  laser.x, laser.y, laser.z);
+    double length = vec3_norm(laser);
+    if (!(length >= 1e-12 && isfinite(length))) {
+        log_error(inst, "laser_dir must be a non-zero vector of finite length (|laser_dir| in "
+                        "[1e-12, %.16g]), got (%.16g, %.16g, %.16g)", DBL_MAX, laser.x, laser.y,
+                  laser.z);
         return fmi2Error;
     }
-    if (vec3_dot(vec3_unit(laser), rest_normal(v)) > -1e-6) {
+    Vec3 rotation = vec3(v->mirror_rx, v->mirror_ry, v->mirror_rz);
+    if (!isfinite(vec3_norm(rotation))) {
+        log_error(inst, "mirror_r must be a rotation vector of finite length |mirror_r| (rad), "
+                        "got (%.16g, %.16g, %.16g)", rotation.x, rotation.y, rotation.z);
+        return fmi2Error;
+    }
+    double incidence = vec3_dot(vec3_unit(laser), rest_normal(v));
+    if (!(incidence <= -1e-6)) {
         log_error(inst, "laser_dir must hit the reflective side of the mirror "
-                        "(laser_dir . rest normal < 0), got %.16g",
-                  vec3_dot(vec3_unit(laser), rest_normal(v)));
+                        "(laser_dir . rest normal < 0), got %.16g", incidence);
         return fmi2Error;
     }
     return fmi2OK;
@@ -159,7 +169,7 @@ static void step_axis(ModelInstance *inst, int axis, double target, double veloc
         y += s->transition[0][j] * x[j];
         yd += s->transition[1][j] * x[j];
     }
-    if (fabs(y) > lim) { y = clamp(y, -lim, lim); yd = 0.0; }  /* end of travel */
+    if (!(fabs(y) <= lim)) { y = copysign(lim, y); yd = 0.0; }  /* end of travel (NaN too) */
     s->tilt[axis] = y;
     s->tilt_rate[axis] = yd * wn;
 }
@@ -203,4 +213,62 @@ void model_calculate_outputs(ModelInstance *inst) {
     v->saturated = ta != v->target_a || tb != v->target_b;
     v->on_target = fabs(v->angle_a - ta) <= v->on_target_tolerance &&
                    fabs(v->angle_b - tb) <= v->on_target_tolerance;
+}
+
+/* ---- FMU state ---- */
+
+/* The largest travel_limit the variable table allows (a bound on tilts in any phase). */
+static double travel_limit_max(void) {
+    for (size_t k = 0; k < VARIABLE_COUNT; k++)
+        if (VARIABLE_TABLE[k].vr == vr_travel_limit) return VARIABLE_TABLE[k].max;
+    return 0.0;
+}
+
+static int finite_array(const double *x, int n) {
+    for (int k = 0; k < n; k++)
+        if (!isfinite(x[k])) return 0;
+    return 1;
+}
+
+fmi2Status model_check_state(ModelInstance *inst, const char *function) {
+    ModelInternal *s = &inst->d.s;
+    int initialized = (inst->d.state & STATES_INITIALIZED) != 0;
+    if (!(s->head >= 0 && s->head < DELAY_CAPACITY && s->filled >= 0 &&
+          s->filled <= DELAY_CAPACITY && (s->wrapped == fmi2False ||
+                                          (s->wrapped == fmi2True &&
+                                           s->filled == DELAY_CAPACITY)) &&
+          (s->filled >= 1 || !initialized))) {
+        log_error(inst, "%s: damaged state: the command ring needs head in [0, %d), filled in "
+                        "[%d, %d] and wrapped only when full, got head = %d, filled = %d, "
+                        "wrapped = %d", function, DELAY_CAPACITY, initialized ? 1 : 0,
+                  DELAY_CAPACITY, s->head, s->filled, (int)s->wrapped);
+        return fmi2Error;
+    }
+    double newer = inst->d.time;
+    for (int k = 0; k < s->filled; k++) {
+        const CommandSample *c = &s->commands[(s->head - k + DELAY_CAPACITY) % DELAY_CAPACITY];
+        if (!(c->time <= newer) || !isfinite(c->time) || !finite_array(c->target, 2) ||
+            !finite_array(c->velocity, 2)) {
+            log_error(inst, "%s: damaged state: command %d back (of %d) must hold finite values "
+                            "at a time <= %.16g s, got time %.16g s, targets (%.16g, %.16g), "
+                            "velocities (%.16g, %.16g)", function, k, s->filled, newer, c->time,
+                      c->target[0], c->target[1], c->velocity[0], c->velocity[1]);
+            return fmi2Error;
+        }
+        newer = c->time;
+    }
+    /* a tilt or set-point may pass the limit by rounding in the slew, never by more */
+    double lim = (initialized ? inst->d.v.travel_limit : travel_limit_max()) * (1.0 + 1e-9);
+    for (int axis = 0; axis < 2; axis++) {
+        if (!(fabs(s->tilt[axis]) <= lim && fabs(s->setpoint[axis]) <= lim &&
+              isfinite(s->tilt_rate[axis]))) {
+            log_error(inst, "%s: damaged state: axis %c needs |tilt| and |set-point| <= %.16g "
+                            "rad and a finite tilt rate, got tilt %.16g rad, set-point %.16g rad, "
+                            "rate %.16g rad/s", function, 'A' + axis, lim, s->tilt[axis],
+                      s->setpoint[axis], s->tilt_rate[axis]);
+            return fmi2Error;
+        }
+    }
+    s->cached_dt = -1.0;  /* the discretization is rebuilt for the next step, not trusted */
+    return fmi2OK;
 }

@@ -8,6 +8,9 @@
 /* Largest latency_frames; keep equal to its max in variables.toml (model_validate checks it). */
 #define MAX_LATENCY_FRAMES 16
 
+/* The bound on the work of one doStep: at most this many frames (a longer step is refused). */
+#define MAX_FRAMES_PER_STEP 1000000
+
 /* Frames kept: the newest and the MAX_LATENCY_FRAMES before it. Frame k sits at k % FRAME_RING. */
 #define FRAME_RING (MAX_LATENCY_FRAMES + 1)
 

@@ -181,21 +181,40 @@ fmi2Real model_max_internal_step(const ModelInstance *inst) {
     return 0.0;
 }
 
-/* Takes every frame k with d.time < t_k <= t_end, all from the inputs as set for this step. */
+/* Takes every frame k with d.time < t_k <= t_end, all from the inputs as set for this step; at
+ * most MAX_FRAMES_PER_STEP of them, and never past frame INT_MAX. */
 fmi2Status model_step(ModelInstance *inst, fmi2Real t_end) {
     ModelInternal *s = &inst->d.s;
     double rate = inst->d.v.frame_rate;
     double limit = t_end + FRAME_TIME_TOLERANCE / rate;
     if (frame_instant(inst, s->frames_taken) > limit) return fmi2OK;
-    if ((limit - inst->d.start_time) * rate >= (double)INT_MAX - 1.0) {
+    double last = (limit - inst->d.start_time) * rate;  /* about the newest frame's index */
+    if (!(last < (double)INT_MAX - 1.0)) {
         log_error(inst, "fmi2DoStep: frame_count would pass %d before t = %.16g s at frame_rate "
                         "= %.16g Hz; use a lower frame_rate or a shorter experiment",
                   INT_MAX, t_end, rate);
         return fmi2Error;
     }
+    double frames = last - (double)s->frames_taken + 1.0;
+    if (!(frames <= MAX_FRAMES_PER_STEP)) {
+        log_error(inst, "fmi2DoStep: the step from %.16g s to %.16g s takes %.16g frames at "
+                        "frame_rate = %.16g Hz; at most %d allowed per doStep "
+                        "(MAX_FRAMES_PER_STEP)", inst->d.time, t_end, floor(frames), rate,
+                  MAX_FRAMES_PER_STEP);
+        return fmi2Error;
+    }
     Measurement clean;
     measure(&inst->d.v, &clean);
-    while (frame_instant(inst, s->frames_taken) <= limit) take_frame(inst, &clean);
+    /* the count above is an estimate; the loop has its own bound, so that it always ends */
+    for (long n = 0; frame_instant(inst, s->frames_taken) <= limit; n++) {
+        if (n >= MAX_FRAMES_PER_STEP + 2L || s->frames_taken >= INT_MAX) {
+            log_error(inst, "fmi2DoStep: the step from %.16g s to %.16g s takes more than %d "
+                            "frames at frame_rate = %.16g Hz (MAX_FRAMES_PER_STEP), or passes "
+                            "frame %d", inst->d.time, t_end, MAX_FRAMES_PER_STEP, rate, INT_MAX);
+            return fmi2Error;
+        }
+        take_frame(inst, &clean);
+    }
     return fmi2OK;
 }
 
@@ -212,4 +231,45 @@ void model_calculate_outputs(ModelInstance *inst) {
     memcpy(v->marker_u, m->marker_u, sizeof(v->marker_u));
     memcpy(v->marker_v, m->marker_v, sizeof(v->marker_v));
     v->frame_count = (fmi2Integer)inst->d.s.frames_taken;
+}
+
+/* ---- FMU state ---- */
+
+static int finite_frame(const Measurement *m) {
+    if (!isfinite(m->time) || !isfinite(m->spot_u) || !isfinite(m->spot_v)) return 0;
+    if (!(m->spot_in_front == fmi2True || m->spot_in_front == fmi2False)) return 0;
+    if (!(m->spot_visible == fmi2True || m->spot_visible == fmi2False)) return 0;
+    if (!(m->markers_in_view >= 0 && m->markers_in_view <= MARKER_COUNT)) return 0;
+    for (size_t i = 0; i < MARKER_COUNT; i++)
+        if (!isfinite(m->marker_u[i]) || !isfinite(m->marker_v[i])) return 0;
+    return 1;
+}
+
+fmi2Status model_check_state(ModelInstance *inst, const char *function) {
+    ModelInternal *s = &inst->d.s;
+    int64_t k = s->frames_taken;
+    if (!(k >= 0 && k <= INT_MAX)) {
+        log_error(inst, "%s: damaged state: the frame counter must be in [0, %d], got %lld",
+                  function, INT_MAX, (long long)k);
+        return fmi2Error;
+    }
+    if (inst->d.state & STATES_INITIALIZED) {
+        /* the frames taken are exactly those up to the time, as model_step takes them */
+        double limit = inst->d.time + FRAME_TIME_TOLERANCE / inst->d.v.frame_rate;
+        if (!(k >= 1 && frame_instant(inst, k - 1) <= limit && frame_instant(inst, k) > limit)) {
+            log_error(inst, "%s: damaged state: %lld frames taken by t = %.16g s disagree with "
+                            "frame_rate = %.16g Hz from the start time %.16g s", function,
+                      (long long)k, inst->d.time, inst->d.v.frame_rate, inst->d.start_time);
+            return fmi2Error;
+        }
+    }
+    for (int slot = 0; slot < FRAME_RING; slot++) {
+        if (!finite_frame(&s->frames[slot])) {
+            log_error(inst, "%s: damaged state: frame slot %d must hold finite pixels, flags "
+                            "fmi2True or fmi2False and markers_in_view in [0, %d]", function,
+                      slot, MARKER_COUNT);
+            return fmi2Error;
+        }
+    }
+    return fmi2OK;
 }

@@ -38,6 +38,13 @@ static int allowed(ModelInstance *inst, const char *function, unsigned int mask)
     ModelInstance *inst = (ModelInstance *)c; \
     if (!allowed(inst, #function, MASK_##function)) return fmi2Error
 
+/* The status getters write through `value`: refuse NULL. */
+#define CHECK_VALUE(function) \
+    if (!value) { \
+        log_error(inst, "%s: value must not be NULL", #function); \
+        return fmi2Error; \
+    }
+
 /* A call that failed leaves the instance in the error state, as FMI 2.0 prescribes. */
 static fmi2Status settle(ModelInstance *inst, fmi2Status status) {
     if (status == fmi2Error) inst->d.state = STATE_ERROR;
@@ -75,17 +82,22 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nC
                                const fmi2String categories[]) {
     CHECK(fmi2SetDebugLogging);
     static const char *names[] = {"logStatusError", "logStatusWarning", "logEvents", "logCalls"};
-    inst->logging_on = loggingOn;
-    if (nCategories == 0) {
-        inst->log_categories = LOG_ALL;
+    if (nCategories == 0) {  /* no categories named: the defaults, without call tracing */
+        inst->logging_on = loggingOn;
+        inst->log_categories = LOG_DEFAULT;
         return fmi2OK;
     }
-    inst->log_categories = 0;
+    if (!categories) {
+        log_error(inst, "fmi2SetDebugLogging: categories must not be NULL when nCategories = %zu",
+                  nCategories);
+        return settle(inst, fmi2Error);
+    }
+    unsigned int chosen = 0;
     for (size_t k = 0; k < nCategories; k++) {
         int found = 0;
         for (unsigned int j = 0; j < 4; j++) {
             if (categories[k] && strcmp(categories[k], names[j]) == 0) {
-                inst->log_categories |= 1u << j;
+                chosen |= 1u << j;
                 found = 1;
             }
         }
@@ -95,6 +107,8 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nC
             return settle(inst, fmi2Error);
         }
     }
+    inst->logging_on = loggingOn;  /* a refused call changes nothing */
+    inst->log_categories = chosen;
     return fmi2OK;
 }
 
@@ -190,45 +204,65 @@ fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
     return settle(inst, fmi2Error);
 }
 
-/* ---- FMU state ---- */
+/* ---- FMU state ----
+ * An FMUstate is only ever a pointer that this instance's fmi2GetFMUstate or
+ * fmi2DeSerializeFMUstate returned and fmi2FreeFMUstate has not freed: anything else (a state of
+ * another FMU or instance, a freed state, garbage) is refused before it is read. A refused state
+ * is a bad argument, not a failure of the instance: the instance keeps its values and phase. */
+
+/* Logs and returns 0 unless `state` is a live state of this instance. */
+static int own_state(ModelInstance *inst, const char *function, fmi2FMUstate state) {
+    if (core_state_owned(inst, state)) return 1;
+    log_error(inst, "%s: FMUstate %p is not a state of this instance (expected one that its "
+                    "fmi2GetFMUstate or fmi2DeSerializeFMUstate returned and that was not freed)",
+              function, (void *)state);
+    return 0;
+}
 
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
     CHECK(fmi2GetFMUstate);
     if (!FMUstate) {
         log_error(inst, "fmi2GetFMUstate: FMUstate must not be NULL");
-        return settle(inst, fmi2Error);
+        return fmi2Error;
     }
+    if (*FMUstate && !own_state(inst, "fmi2GetFMUstate", *FMUstate)) return fmi2Error;
     if (!*FMUstate) {
-        *FMUstate = inst->callbacks.allocateMemory(1, core_serialized_size());
-        if (!*FMUstate) {
+        fmi2FMUstate state = core_state_new(inst);
+        if (!state) {
             log_error(inst, "fmi2GetFMUstate: out of memory");
             return settle(inst, fmi2Error);
         }
+        *FMUstate = state;
     }
-    core_serialize(inst, (fmi2Byte *)*FMUstate);
+    core_state_save(inst, *FMUstate);
     return fmi2OK;
 }
 
 fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
     CHECK(fmi2SetFMUstate);
-    return settle(inst, core_deserialize(inst, (const fmi2Byte *)FMUstate,
-                                         FMUstate ? core_serialized_size() : 0));
+    if (!own_state(inst, "fmi2SetFMUstate", FMUstate)) return fmi2Error;
+    return core_state_restore(inst, FMUstate);
 }
 
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
     ModelInstance *inst = (ModelInstance *)c;
     if (!inst) return fmi2Error;
-    if (FMUstate && *FMUstate) {
-        inst->callbacks.freeMemory(*FMUstate);
-        *FMUstate = NULL;
-    }
+    fmu_log(inst, fmi2OK, LOG_CALLS, "fmi2FreeFMUstate");
+    if (!FMUstate || !*FMUstate) return fmi2OK;
+    if (!own_state(inst, "fmi2FreeFMUstate", *FMUstate)) return fmi2Error;
+    core_state_free(inst, *FMUstate);
+    *FMUstate = NULL;
     return fmi2OK;
 }
 
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size) {
     ModelInstance *inst = (ModelInstance *)c;
     if (!allowed(inst, "fmi2SerializedFMUstateSize", MASK_fmi2GetFMUstate)) return fmi2Error;
-    (void)FMUstate;
+    if (!own_state(inst, "fmi2SerializedFMUstateSize", FMUstate)) return fmi2Error;
+    if (!size) {
+        log_error(inst, "fmi2SerializedFMUstateSize: size must not be NULL");
+        return fmi2Error;
+    }
     *size = core_serialized_size();
     return fmi2OK;
 }
@@ -237,12 +271,13 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byt
                                  size_t size) {
     ModelInstance *inst = (ModelInstance *)c;
     if (!allowed(inst, "fmi2SerializeFMUstate", MASK_fmi2GetFMUstate)) return fmi2Error;
-    if (!FMUstate || size < core_serialized_size()) {
-        log_error(inst, "fmi2SerializeFMUstate: expected a state and %zu bytes but got %zu",
-                  core_serialized_size(), size);
-        return settle(inst, fmi2Error);
+    if (!own_state(inst, "fmi2SerializeFMUstate", FMUstate)) return fmi2Error;
+    if (!serializedState || size < core_serialized_size()) {
+        log_error(inst, "fmi2SerializeFMUstate: expected a buffer of %zu bytes but got %zu",
+                  core_serialized_size(), serializedState ? size : (size_t)0);
+        return fmi2Error;
     }
-    memcpy(serializedState, FMUstate, core_serialized_size());
+    memcpy(serializedState, core_state_bytes(FMUstate), core_serialized_size());
     return fmi2OK;
 }
 
@@ -250,14 +285,21 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedSta
                                    fmi2FMUstate *FMUstate) {
     ModelInstance *inst = (ModelInstance *)c;
     if (!allowed(inst, "fmi2DeSerializeFMUstate", MASK_fmi2SetFMUstate)) return fmi2Error;
-    fmi2Status status = core_check_serialized(inst, serializedState, size);
-    if (status != fmi2OK) return settle(inst, status);
-    if (!*FMUstate) *FMUstate = inst->callbacks.allocateMemory(1, core_serialized_size());
-    if (!*FMUstate) {
-        log_error(inst, "fmi2DeSerializeFMUstate: out of memory");
-        return settle(inst, fmi2Error);
+    if (!FMUstate) {
+        log_error(inst, "fmi2DeSerializeFMUstate: FMUstate must not be NULL");
+        return fmi2Error;
     }
-    memcpy(*FMUstate, serializedState, core_serialized_size());
+    if (*FMUstate && !own_state(inst, "fmi2DeSerializeFMUstate", *FMUstate)) return fmi2Error;
+    if (core_check_serialized(inst, serializedState, size) != fmi2OK) return fmi2Error;
+    if (!*FMUstate) {
+        fmi2FMUstate state = core_state_new(inst);
+        if (!state) {
+            log_error(inst, "fmi2DeSerializeFMUstate: out of memory");
+            return settle(inst, fmi2Error);
+        }
+        *FMUstate = state;
+    }
+    core_state_load(*FMUstate, serializedState);
     return fmi2OK;
 }
 
@@ -310,6 +352,7 @@ fmi2Status fmi2CancelStep(fmi2Component c) {
 
 fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value) {
     CHECK(fmi2GetStatus);
+    CHECK_VALUE(fmi2GetStatus);
     (void)s;
     *value = fmi2OK;
     return fmi2Discard;  /* no asynchronous step: fmi2DoStepStatus etc. are not defined */
@@ -317,6 +360,7 @@ fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *va
 
 fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value) {
     CHECK(fmi2GetStatus);
+    CHECK_VALUE(fmi2GetRealStatus);
     if (s == fmi2LastSuccessfulTime) {
         *value = inst->d.time;
         return fmi2OK;
@@ -326,12 +370,14 @@ fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *
 
 fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value) {
     CHECK(fmi2GetStatus);
+    CHECK_VALUE(fmi2GetIntegerStatus);
     (void)s; (void)value;
     return fmi2Discard;
 }
 
 fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value) {
     CHECK(fmi2GetStatus);
+    CHECK_VALUE(fmi2GetBooleanStatus);
     if (s == fmi2Terminated) {
         *value = fmi2False;
         return fmi2OK;
@@ -341,6 +387,7 @@ fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boo
 
 fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value) {
     CHECK(fmi2GetStatus);
+    CHECK_VALUE(fmi2GetStringStatus);
     (void)s; (void)value;
     return fmi2Discard;
 }

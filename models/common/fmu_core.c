@@ -1,5 +1,6 @@
 /* The shared co-simulation core: logging, get/set by value reference with range checks,
  * doStep with equal internal sub-steps, and the FMU state as a copy of ModelData. */
+#include <float.h>
 #include <stdio.h>
 #include <string.h>
 #include "fmu_core.h"
@@ -12,6 +13,15 @@ typedef struct {
     unsigned int size;
     char token[40];
 } StateHeader;
+
+/* An FMU state in memory: a link in its instance's list, then the serialized bytes (a
+ * StateHeader and the ModelData). The shim hands out pointers to nodes only, and every call
+ * that takes an FMUstate looks it up in the list before touching it, so that a state of another
+ * FMU, of another instance, a freed one or garbage is refused without being read. */
+struct StateNode {
+    StateNode *next;
+    fmi2Byte bytes[];
+};
 
 static const char *category_name(LogCategory category) {
     switch (category) {
@@ -57,13 +67,18 @@ ModelInstance *core_instantiate(fmi2String instance_name, const fmi2CallbackFunc
     }
     memcpy(inst->instance_name, instance_name, length);
     inst->logging_on = logging_on;
-    inst->log_categories = LOG_ALL;
+    inst->log_categories = LOG_DEFAULT;
     core_reset(inst);
     return inst;
 }
 
 void core_free(ModelInstance *inst) {
     fmi2CallbackFreeMemory free_memory = inst->callbacks.freeMemory;
+    while (inst->states) {  /* states the importer did not free die with their instance */
+        StateNode *next = inst->states->next;
+        free_memory(inst->states);
+        inst->states = next;
+    }
     free_memory(inst->instance_name);
     free_memory(inst);
 }
@@ -181,6 +196,31 @@ static const char *role(const VariableInfo *info) {
                          : "a fixed parameter, settable only before initialization ends";
 }
 
+/* Checks value x of one element against its type, finiteness and [min, max] (NaN-safe); logs
+ * why it is refused, as "<function>: <context>variable <name> must be ..., got ...". */
+static int valid_value(ModelInstance *inst, const char *function, const char *context,
+                       const VariableInfo *info, size_t element, double x) {
+    char name[96];
+    if (info->type == TYPE_BOOLEAN) {
+        if (x == fmi2True || x == fmi2False) return 1;
+        log_error(inst, "%s: %svariable %s must be fmi2True or fmi2False, got %.16g", function,
+                  context, element_name(info, element, name, sizeof(name)), x);
+        return 0;
+    }
+    if (!isfinite(x)) {
+        log_error(inst, "%s: %svariable %s must be a finite number, got %.16g", function, context,
+                  element_name(info, element, name, sizeof(name)), x);
+        return 0;
+    }
+    if (!(x >= info->min && x <= info->max)) {
+        log_error(inst, "%s: %svariable %s must be in [%.16g, %.16g], got %.16g", function,
+                  context, element_name(info, element, name, sizeof(name)), info->min, info->max,
+                  x);
+        return 0;
+    }
+    return 1;
+}
+
 /* Checks one value against the variable's rules; logs why it is refused. */
 static int acceptable(ModelInstance *inst, const char *function, const VariableInfo *info,
                       size_t element, const void *value) {
@@ -190,24 +230,7 @@ static int acceptable(ModelInstance *inst, const char *function, const VariableI
                   element_name(info, element, name, sizeof(name)), role(info));
         return 0;
     }
-    double x = as_double(info->type, value);
-    if (info->type == TYPE_BOOLEAN) {
-        if (x == fmi2True || x == fmi2False) return 1;
-        log_error(inst, "%s: variable %s must be fmi2True or fmi2False, got %.16g", function,
-                  element_name(info, element, name, sizeof(name)), x);
-        return 0;
-    }
-    if (isnan(x) || isinf(x)) {
-        log_error(inst, "%s: variable %s must be a finite number, got %.16g", function,
-                  element_name(info, element, name, sizeof(name)), x);
-        return 0;
-    }
-    if (x < info->min || x > info->max) {
-        log_error(inst, "%s: variable %s must be in [%.16g, %.16g], got %.16g", function,
-                  element_name(info, element, name, sizeof(name)), info->min, info->max, x);
-        return 0;
-    }
-    return 1;
+    return valid_value(inst, function, "", info, element, as_double(info->type, value));
 }
 
 fmi2Status core_set(ModelInstance *inst, VariableType type, const fmi2ValueReference vr[],
@@ -269,16 +292,37 @@ fmi2Status core_do_step(ModelInstance *inst, fmi2Real t, fmi2Real h) {
         return fmi2Error;
     }
     fmi2Real t_end = t + h;
+    if (!isfinite(t_end)) {
+        log_error(inst, "fmi2DoStep: the step from %.16g s by %.16g s ends past the largest "
+                        "time %.16g s", t, h, DBL_MAX);
+        return fmi2Error;
+    }
     if (inst->d.stop_time_defined && t_end > inst->d.stop_time &&
         !same_time(t_end, inst->d.stop_time)) {
         log_error(inst, "fmi2DoStep: step to %.16g goes past the stop time %.16g", t_end,
                   inst->d.stop_time);
         return fmi2Error;
     }
+    /* count the sub-steps as a double first: h / max_step may exceed any integer */
     fmi2Real max_step = model_max_internal_step(inst);
-    long n = 1;
-    if (max_step > 0.0) n = (long)ceil(h / max_step * (1.0 - 1e-12));
-    if (n < 1) n = 1;
+    double steps = max_step > 0.0 ? ceil(h / max_step * (1.0 - 1e-12)) : 1.0;
+    if (!(steps >= 1.0)) steps = 1.0;
+    if (!(steps <= MAX_INTERNAL_STEPS)) {
+        log_error(inst, "fmi2DoStep: communicationStepSize %.16g s needs %.16g internal steps of "
+                        "at most %.16g s; at most %d allowed per doStep (MAX_INTERNAL_STEPS)",
+                  h, steps, max_step, MAX_INTERNAL_STEPS);
+        return fmi2Error;
+    }
+    long n = (long)steps;
+    double resolution = TIME_RESOLUTION * fmax(1.0, fmax(fabs(t), fabs(t_end)));
+    fmi2Real t_first = n == 1 ? t_end : t + h / (double)n;
+    if (!(h / (double)n >= resolution) || !(t_first > inst->d.time)) {
+        log_error(inst, "fmi2DoStep: communicationStepSize %.16g s at t = %.16g s gives internal "
+                        "steps of %.16g s; they must be at least the time resolution %.16g s "
+                        "(TIME_RESOLUTION * max(1 s, |t|, |t + h|))",
+                  h, t, h / (double)n, resolution);
+        return fmi2Error;
+    }
     for (long k = 1; k <= n; k++) {
         /* equal sub-steps; the last lands exactly on t + h */
         fmi2Real t_k = k == n ? t_end : t + h * (double)k / (double)n;
@@ -293,7 +337,39 @@ fmi2Status core_do_step(ModelInstance *inst, fmi2Real t, fmi2Real h) {
 
 size_t core_serialized_size(void) { return sizeof(StateHeader) + sizeof(ModelData); }
 
-void core_serialize(const ModelInstance *inst, fmi2Byte *bytes) {
+fmi2FMUstate core_state_new(ModelInstance *inst) {
+    StateNode *node = inst->callbacks.allocateMemory(1, sizeof(StateNode) +
+                                                     core_serialized_size());
+    if (!node) return NULL;
+    node->next = inst->states;
+    inst->states = node;
+    return node;
+}
+
+int core_state_owned(const ModelInstance *inst, fmi2FMUstate state) {
+    for (const StateNode *node = inst->states; node; node = node->next)
+        if ((const void *)node == (const void *)state) return 1;
+    return 0;
+}
+
+void core_state_free(ModelInstance *inst, fmi2FMUstate state) {
+    for (StateNode **link = &inst->states; *link; link = &(*link)->next) {
+        if ((void *)*link == (void *)state) {
+            StateNode *node = *link;
+            *link = node->next;
+            memset(node->bytes, 0, sizeof(StateHeader));
+            inst->callbacks.freeMemory(node);
+            return;
+        }
+    }
+}
+
+const fmi2Byte *core_state_bytes(fmi2FMUstate state) {
+    return ((const StateNode *)state)->bytes;
+}
+
+void core_state_save(const ModelInstance *inst, fmi2FMUstate state) {
+    fmi2Byte *bytes = ((StateNode *)state)->bytes;
     StateHeader header;
     memset(&header, 0, sizeof(header));
     header.magic = STATE_MAGIC;
@@ -303,11 +379,79 @@ void core_serialize(const ModelInstance *inst, fmi2Byte *bytes) {
     memcpy(bytes + sizeof(header), &inst->d, sizeof(ModelData));
 }
 
+void core_state_load(fmi2FMUstate state, const fmi2Byte *bytes) {
+    memcpy(((StateNode *)state)->bytes, bytes, core_serialized_size());
+}
+
+/* Is the phase one an FMU state can be taken in (exactly one of those flags)? */
+static int storable_phase(unsigned int phase) {
+    unsigned int storable = STATE_INSTANTIATED | STATE_INITIALIZATION | STATE_STEP_COMPLETE |
+                            STATE_STEP_FAILED | STATE_TERMINATED | STATE_ERROR;
+    return phase != 0 && (phase & (phase - 1)) == 0 && (phase & storable);
+}
+
+/* Checks inst->d, just copied from a state, like parameters: phase, flags, times, every input
+ * and parameter against its range, the model's cross-checks once initialized, and the model's
+ * internal states. */
+static fmi2Status check_state(ModelInstance *inst, const char *function) {
+    const ModelData *d = &inst->d;
+    if (!storable_phase((unsigned int)d->state)) {
+        log_error(inst, "%s: damaged state: phase %u is not one of the FMI states a state can be "
+                        "taken in", function, (unsigned int)d->state);
+        return fmi2Error;
+    }
+    if (!(d->stop_time_defined == fmi2True || d->stop_time_defined == fmi2False) ||
+        !(d->outputs_dirty == fmi2True || d->outputs_dirty == fmi2False)) {
+        log_error(inst, "%s: damaged state: flags must be fmi2True or fmi2False, got "
+                        "stop_time_defined = %d, outputs_dirty = %d", function,
+                  (int)d->stop_time_defined, (int)d->outputs_dirty);
+        return fmi2Error;
+    }
+    if (!isfinite(d->start_time) || !isfinite(d->time) || !(d->time >= d->start_time) ||
+        (d->stop_time_defined && !(d->stop_time >= d->start_time))) {
+        log_error(inst, "%s: damaged state: need finite times with start time <= time (and <= "
+                        "stop time if defined), got start time %.16g s, time %.16g s, stop time "
+                        "%.16g s", function, d->start_time, d->time, d->stop_time);
+        return fmi2Error;
+    }
+    for (size_t k = 0; k < VARIABLE_COUNT; k++) {
+        const VariableInfo *info = &VARIABLE_TABLE[k];
+        if (info->causality != CAUSALITY_PARAMETER && info->causality != CAUSALITY_INPUT)
+            continue;  /* outputs are recomputed from the checked state before any get */
+        for (size_t e = 0; e < info->count; e++) {
+            double x = as_double(info->type, element_address(inst, info, e));
+            if (!valid_value(inst, function, "damaged state: ", info, e, x)) return fmi2Error;
+        }
+    }
+    if ((d->state & STATES_INITIALIZED) && model_validate(inst) != fmi2OK) {
+        log_error(inst, "%s: damaged state: its parameters fail the model's checks (above)",
+                  function);
+        return fmi2Error;
+    }
+    return model_check_state(inst, function);
+}
+
+/* Checks the ModelData in `body`; keeps it in inst->d if `adopt` and it is valid, else leaves
+ * the instance exactly as it was. */
+static fmi2Status check_body(ModelInstance *inst, const char *function, const fmi2Byte *body,
+                             int adopt) {
+    inst->scratch_data = inst->d;
+    memcpy(&inst->d, body, sizeof(ModelData));
+    fmi2Status status = check_state(inst, function);
+    if (status == fmi2OK && adopt) {
+        inst->d.outputs_dirty = fmi2True;  /* outputs follow from the checked state, never trusted */
+        return fmi2OK;
+    }
+    inst->d = inst->scratch_data;
+    return status;
+}
+
 fmi2Status core_check_serialized(ModelInstance *inst, const fmi2Byte *bytes, size_t size) {
+    const char *function = "fmi2DeSerializeFMUstate";
     StateHeader header;
     if (!bytes || size != core_serialized_size()) {
-        log_error(inst, "fmi2DeSerializeFMUstate: expected %zu bytes but got %zu",
-                  core_serialized_size(), size);
+        log_error(inst, "%s: expected %zu bytes but got %zu", function, core_serialized_size(),
+                  bytes ? size : (size_t)0);
         return fmi2Error;
     }
     memcpy(&header, bytes, sizeof(header));
@@ -315,15 +459,13 @@ fmi2Status core_check_serialized(ModelInstance *inst, const fmi2Byte *bytes, siz
     snprintf(token, sizeof(token), "%s", INSTANTIATION_TOKEN);
     if (header.magic != STATE_MAGIC || header.size != sizeof(ModelData) ||
         strncmp(header.token, token, sizeof(token)) != 0) {
-        log_error(inst, "fmi2DeSerializeFMUstate: the bytes are not a state of this model "
-                        "(token %.38s)", INSTANTIATION_TOKEN);
+        log_error(inst, "%s: the bytes are not a state of this model (token %.38s)", function,
+                  INSTANTIATION_TOKEN);
         return fmi2Error;
     }
-    return fmi2OK;
+    return check_body(inst, function, bytes + sizeof(StateHeader), 0);
 }
 
-fmi2Status core_deserialize(ModelInstance *inst, const fmi2Byte *bytes, size_t size) {
-    if (core_check_serialized(inst, bytes, size) != fmi2OK) return fmi2Error;
-    memcpy(&inst->d, bytes + sizeof(StateHeader), sizeof(ModelData));
-    return fmi2OK;
+fmi2Status core_state_restore(ModelInstance *inst, fmi2FMUstate state) {
+    return check_body(inst, "fmi2SetFMUstate", core_state_bytes(state) + sizeof(StateHeader), 1);
 }

@@ -17,9 +17,18 @@ fmi2Status core_set(ModelInstance *inst, VariableType type, const fmi2ValueRefer
 fmi2Status core_exit_initialization(ModelInstance *inst);
 fmi2Status core_do_step(ModelInstance *inst, fmi2Real t, fmi2Real h);
 
+/* FMU states: each lives in its instance's list from core_state_new to core_state_free; the
+ * shim checks core_state_owned before passing one to any other function. */
 size_t core_serialized_size(void);
-void core_serialize(const ModelInstance *inst, fmi2Byte *bytes);
+fmi2FMUstate core_state_new(ModelInstance *inst);  /* NULL when out of memory */
+int core_state_owned(const ModelInstance *inst, fmi2FMUstate state);
+void core_state_free(ModelInstance *inst, fmi2FMUstate state);
+const fmi2Byte *core_state_bytes(fmi2FMUstate state);  /* core_serialized_size() bytes */
+void core_state_save(const ModelInstance *inst, fmi2FMUstate state);
+void core_state_load(fmi2FMUstate state, const fmi2Byte *bytes);  /* checked bytes only */
+/* Header and body of serialized bytes, checked like parameters; the instance is left as it was. */
 fmi2Status core_check_serialized(ModelInstance *inst, const fmi2Byte *bytes, size_t size);
-fmi2Status core_deserialize(ModelInstance *inst, const fmi2Byte *bytes, size_t size);
+/* Checks a state like parameters and restores it, or refuses it leaving the instance as it was. */
+fmi2Status core_state_restore(ModelInstance *inst, fmi2FMUstate state);
 
 #endif /* FMU_CORE_H */

@@ -32,6 +32,24 @@ typedef enum {
 
 #define LOG_ALL (LOG_STATUS_ERROR | LOG_STATUS_WARNING | LOG_EVENTS | LOG_CALLS)
 
+/* The categories logged when the importer turns debug logging on without naming any (at
+ * fmi2Instantiate or by fmi2SetDebugLogging with nCategories = 0): everything but the tracing of
+ * each call, which is logged only when logCalls is asked for by name (as the Reference FMUs do). */
+#define LOG_DEFAULT (LOG_STATUS_ERROR | LOG_STATUS_WARNING | LOG_EVENTS)
+
+/* The phases after a successful fmi2ExitInitializationMode, in which the parameters have passed
+ * model_validate and the internal states follow from the model's own steps. */
+#define STATES_INITIALIZED (STATE_STEP_COMPLETE | STATE_STEP_FAILED | STATE_TERMINATED)
+
+/* The bound on the work of one doStep: at most this many internal sub-steps (models with
+ * frames add a bound of their own). A longer step is refused with fmi2Error, never run. */
+#define MAX_INTERNAL_STEPS 10000000
+
+/* The time resolution: every internal sub-step must be at least this fraction of
+ * max(1 s, |t|, |t + h|) long (about 4.5 units in the last place of t), so that the time always
+ * advances and no model divides by a zero or denormal step. A shorter step is refused. */
+#define TIME_RESOLUTION 1e-15
+
 /* Everything that an FMU state holds: time, phase, variables and internal states. */
 typedef struct {
     fmi2Real time;
@@ -44,9 +62,14 @@ typedef struct {
     ModelInternal s;
 } ModelData;
 
+/* One FMU state made by fmi2GetFMUstate or fmi2DeSerializeFMUstate (fmu_core.c). */
+typedef struct StateNode StateNode;
+
 typedef struct {
     ModelData d;
     Variables scratch_variables;  /* to roll back a refused tunable change (not state) */
+    ModelData scratch_data;       /* to roll back a refused FMU state (not state) */
+    StateNode *states;            /* the live FMU states of this instance, newest first */
     fmi2CallbackFunctions callbacks;
     char *instance_name;
     fmi2Boolean logging_on;
@@ -78,5 +101,12 @@ fmi2Real model_max_internal_step(const ModelInstance *inst);
 /* Advances the model over one internal sub-step from d.time to t_end (d.time is updated by the
  * caller afterwards). Returns fmi2Error (after logging) if it cannot. */
 fmi2Status model_step(ModelInstance *inst, fmi2Real t_end);
+
+/* Checks the internal states d.s of a state being restored or deserialized (the core has
+ * checked the phase, the times and every variable, and run model_validate if the phase is one of
+ * STATES_INITIALIZED), like a parameter: every index in range, every number finite and
+ * consistent. Logs what is wrong, prefixed with `function`, and returns fmi2Error; on fmi2OK it
+ * may drop derived data (caches) so that it is rebuilt rather than trusted. */
+fmi2Status model_check_state(ModelInstance *inst, const char *function);
 
 #endif /* FMU_INSTANCE_H */
