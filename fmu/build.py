@@ -40,6 +40,11 @@ SOURCE_FILES = ("fmu_core.c", "fmi2_shim.c", "model.c")  # compiled, in this ord
 CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden",
           "-Wall", "-Wextra", "-Werror")
 REPO_ROOT = Path(__file__).resolve().parent.parent
+# AddressSanitizer and UndefinedBehaviorSanitizer (with the float checks that -fsanitize=undefined
+# leaves out), stopping at the first report: for test builds, loaded with libasan preloaded.
+SANITIZER_CFLAGS = ("-fsanitize=address,undefined,float-cast-overflow,float-divide-by-zero",
+                    "-fno-sanitize-recover=all",
+                    "-fno-omit-frame-pointer", "-g")
 
 
 class BuildError(RuntimeError):
@@ -92,17 +97,18 @@ def _compiler_identity(cc: str) -> str:
     return result.stdout.splitlines()[0] if result.stdout else cc
 
 
-def _fingerprint(files: dict[str, bytes], description: str, cc: str) -> str:
+def _fingerprint(files: dict[str, bytes], description: str, cc: str,
+                 extra_cflags: tuple[str, ...] = ()) -> str:
     digest = hashlib.sha256()
     for name in sorted(files):
         digest.update(name.encode() + b"\0" + files[name] + b"\0")
     digest.update(description.encode())
-    digest.update(" ".join((_compiler_identity(cc), *CFLAGS)).encode())
+    digest.update(" ".join((_compiler_identity(cc), *CFLAGS, *extra_cflags)).encode())
     return digest.hexdigest()
 
 
-def _compile(cc: str, source_dir: Path, library: Path) -> None:
-    command = [cc, *CFLAGS, "-I", str(source_dir),
+def _compile(cc: str, source_dir: Path, library: Path, extra_cflags: tuple[str, ...] = ()) -> None:
+    command = [cc, *CFLAGS, *extra_cflags, "-I", str(source_dir),
                *[str(source_dir / f) for f in SOURCE_FILES], "-o", str(library), "-lm"]
     result = subprocess.run(command, capture_output=True, text=True)
     if result.returncode != 0:
@@ -122,7 +128,7 @@ def _pack(staging: Path, fmu_path: Path) -> None:
 
 def build_fmu(name: str, out_dir: Path | None = None, *,
               marker_count: int = DEFAULT_MARKER_COUNT, cc: str | None = None,
-              force: bool = False) -> Path:
+              force: bool = False, extra_cflags: tuple[str, ...] = ()) -> Path:
     """Build ``<out_dir>/<name>.fmu`` unless an identical build is already there.
 
     Parameters
@@ -137,6 +143,9 @@ def build_fmu(name: str, out_dir: Path | None = None, *,
         C compiler (default ``$CC``, ``cc`` or ``gcc``).
     force : bool
         Rebuild even if nothing changed.
+    extra_cflags : tuple of str
+        Flags added after the standard ones, e.g. ``SANITIZER_CFLAGS`` for a test build (not
+        packed as build configuration; part of the rebuild fingerprint). Use another out_dir.
 
     Returns
     -------
@@ -158,7 +167,7 @@ def build_fmu(name: str, out_dir: Path | None = None, *,
     files = _sources(name, spec, marker_count)
     description = render_model_description(spec, marker_count, list(SOURCE_FILES),
                                            f"lasersteer fmu.build (fmpy {fmpy.__version__})")
-    fingerprint = _fingerprint(files, description, compiler)
+    fingerprint = _fingerprint(files, description, compiler, tuple(extra_cflags))
     fmu_path, stamp = out_dir / f"{name}.fmu", out_dir / f".{name}.fingerprint"
     if not force and fmu_path.is_file() and stamp.is_file() and stamp.read_text() == fingerprint:
         return fmu_path
@@ -170,14 +179,17 @@ def build_fmu(name: str, out_dir: Path | None = None, *,
         (staging / "modelDescription.xml").write_text(description, encoding="utf-8")
         binary_dir = staging / "binaries" / fmpy.platform
         binary_dir.mkdir(parents=True)
-        _compile(compiler, staging / "sources", binary_dir / f"{name}{fmpy.sharedLibraryExtension}")
+        _compile(compiler, staging / "sources", binary_dir / f"{name}{fmpy.sharedLibraryExtension}",
+                 tuple(extra_cflags))
         _pack(staging, fmu_path)
     stamp.write_text(fingerprint)
     return fmu_path
 
 
 def build_fmus(out_dir: Path | None = None, *, marker_count: int = DEFAULT_MARKER_COUNT,
-               cc: str | None = None, force: bool = False) -> dict[str, Path]:
+               cc: str | None = None, force: bool = False,
+               extra_cflags: tuple[str, ...] = ()) -> dict[str, Path]:
     """Build all plant FMUs; returns their paths by model name."""
-    return {name: build_fmu(name, out_dir, marker_count=marker_count, cc=cc, force=force)
+    return {name: build_fmu(name, out_dir, marker_count=marker_count, cc=cc, force=force,
+                            extra_cflags=extra_cflags)
             for name in MODEL_NAMES}

@@ -184,8 +184,12 @@ fmi2Status model_step(ModelInstance *inst, fmi2Real t_end) {
     return fmi2OK;
 }
 
+/* x rounded to a multiple of resolution; a resolution below x's own precision (x / resolution
+ * past 2^52, or overflowing for a denormal resolution) leaves x as it is. */
 static double quantize(double x, double resolution) {
-    return resolution > 0.0 ? resolution * nearbyint(x / resolution) : x;
+    if (!(resolution > 0.0)) return x;
+    double steps = x / resolution;
+    return fabs(steps) <= 0x1p52 ? resolution * nearbyint(steps) : x;
 }
 
 /* Beam reflected about the mirror normal tilted by (a, b) about the mirror frame's x and y. */

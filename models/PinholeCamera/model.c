@@ -195,11 +195,11 @@ fmi2Status model_step(ModelInstance *inst, fmi2Real t_end) {
                   INT_MAX, t_end, rate);
         return fmi2Error;
     }
-    double frames = last - (double)s->frames_taken + 1.0;
+    double frames = floor(last) - (double)s->frames_taken + 1.0;
     if (!(frames <= MAX_FRAMES_PER_STEP)) {
         log_error(inst, "fmi2DoStep: the step from %.16g s to %.16g s takes %.16g frames at "
                         "frame_rate = %.16g Hz; at most %d allowed per doStep "
-                        "(MAX_FRAMES_PER_STEP)", inst->d.time, t_end, floor(frames), rate,
+                        "(MAX_FRAMES_PER_STEP)", inst->d.time, t_end, frames, rate,
                   MAX_FRAMES_PER_STEP);
         return fmi2Error;
     }

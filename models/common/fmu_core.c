@@ -141,9 +141,15 @@ fmi2Status core_get(ModelInstance *inst, VariableType type, const fmi2ValueRefer
         return fmi2Error;
     }
     if (inst->d.outputs_dirty) {
+        /* outputs come from validated parameters only: before initialization ends, or in the
+         * error state after it was refused, check them here (once initialized they are) */
+        if (!(inst->d.state & STATES_INITIALIZED) && model_validate(inst) != fmi2OK) {
+            log_error(inst, "%s: no outputs from parameters that fail the model's checks (above)",
+                      function);
+            return fmi2Error;
+        }
         /* in initialization mode the outputs follow the initial values as they are set */
         if (inst->d.state == STATE_INITIALIZATION) {
-            if (model_validate(inst) != fmi2OK) return fmi2Error;
             inst->d.time = inst->d.start_time;
             model_initialize(inst);
         }

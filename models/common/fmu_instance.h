@@ -43,7 +43,7 @@ typedef enum {
 
 /* The bound on the work of one doStep: at most this many internal sub-steps (models with
  * frames add a bound of their own). A longer step is refused with fmi2Error, never run. */
-#define MAX_INTERNAL_STEPS 10000000
+#define MAX_INTERNAL_STEPS 1000000
 
 /* The time resolution: every internal sub-step must be at least this fraction of
  * max(1 s, |t|, |t + h|) long (about 4.5 units in the last place of t), so that the time always
