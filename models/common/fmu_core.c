@@ -38,9 +38,12 @@ void fmu_log(ModelInstance *inst, fmi2Status status, LogCategory category, const
     int enabled = inst->logging_on && (inst->log_categories & category);
     if (!always && !enabled) return;
     char text[LOG_BUFFER_SIZE], escaped[2 * LOG_BUFFER_SIZE];
+    size_t prefix = inst->log_context ? (size_t)snprintf(text, sizeof(text), "%s",
+                                                         inst->log_context) : 0;
+    if (prefix >= sizeof(text)) prefix = sizeof(text) - 1;
     va_list args;
     va_start(args, format);
-    vsnprintf(text, sizeof(text), format, args);
+    vsnprintf(text + prefix, sizeof(text) - prefix, format, args);
     va_end(args);
     /* the importer may treat the message as a format string: escape every '%' */
     size_t k = 0;
@@ -143,10 +146,13 @@ fmi2Status core_get(ModelInstance *inst, VariableType type, const fmi2ValueRefer
     if (inst->d.outputs_dirty) {
         /* outputs come from validated parameters only: before initialization ends, or in the
          * error state after it was refused, check them here (once initialized they are) */
-        if (!(inst->d.state & STATES_INITIALIZED) && model_validate(inst) != fmi2OK) {
-            log_error(inst, "%s: no outputs from parameters that fail the model's checks (above)",
-                      function);
-            return fmi2Error;
+        if (!(inst->d.state & STATES_INITIALIZED)) {
+            inst->log_context = type == TYPE_REAL ? "fmi2GetReal: no outputs while "
+                                : type == TYPE_INTEGER ? "fmi2GetInteger: no outputs while "
+                                                       : "fmi2GetBoolean: no outputs while ";
+            fmi2Status valid = model_validate(inst);
+            inst->log_context = NULL;
+            if (valid != fmi2OK) return fmi2Error;
         }
         /* in initialization mode the outputs follow the initial values as they are set */
         if (inst->d.state == STATE_INITIALIZATION) {
@@ -429,10 +435,13 @@ static fmi2Status check_state(ModelInstance *inst, const char *function) {
             if (!valid_value(inst, function, "damaged state: ", info, e, x)) return fmi2Error;
         }
     }
-    if ((d->state & STATES_INITIALIZED) && model_validate(inst) != fmi2OK) {
-        log_error(inst, "%s: damaged state: its parameters fail the model's checks (above)",
-                  function);
-        return fmi2Error;
+    if (d->state & STATES_INITIALIZED) {
+        inst->log_context = strcmp(function, "fmi2SetFMUstate") == 0
+                                ? "fmi2SetFMUstate: damaged state: "
+                                : "fmi2DeSerializeFMUstate: damaged state: ";
+        fmi2Status valid = model_validate(inst);
+        inst->log_context = NULL;
+        if (valid != fmi2OK) return fmi2Error;
     }
     return model_check_state(inst, function);
 }

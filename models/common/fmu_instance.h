@@ -74,6 +74,7 @@ typedef struct {
     char *instance_name;
     fmi2Boolean logging_on;
     unsigned int log_categories;
+    const char *log_context;      /* prefixed to messages while set (e.g. "fmi2SetFMUstate: ") */
 } ModelInstance;
 
 /* Logging through the importer's callback. Errors and warnings always reach the importer;
