@@ -21,12 +21,13 @@ typedef struct {
 
 /* Weight of the deformed shape: 0 at t = 0, 1 at half the period, (1 - cos) / 2 in between. */
 static double deformation_weight(const Variables *v, double t) {
-    if (v->deformation_period <= 0.0) return 0.0;
-    double cycles = t / v->deformation_period;
-    /* past 2^52 periods (or a denormal period) the phase has no digits left and t / T may
+    double period = v->deformation_period;
+    if (period <= 0.0) return 0.0;
+    double phase = TWO_PI * t / period;
+    if (fabs(t / period) <= 0x1p52 && isfinite(phase)) return 0.5 * (1.0 - cos(phase));
+    /* past 2^52 periods (or for a denormal period) the phase has no digits left and may
      * overflow: take it from the remainder instead, so that the weight stays finite */
-    if (!(fabs(cycles) <= 0x1p52)) cycles = fmod(t, v->deformation_period) / v->deformation_period;
-    return 0.5 * (1.0 - cos(TWO_PI * cycles));
+    return 0.5 * (1.0 - cos(TWO_PI * (fmod(t, period) / period)));
 }
 
 static Geometry current_geometry(const ModelInstance *inst) {
