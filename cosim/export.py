@@ -1,53 +1,78 @@
-"""Export a scenario's plant to other tools: the FMUs, an SSP archive and an OSP configuration.
+"""Export a scenario's plant to other tools: the FMUs, SSP archives and an OSP configuration.
 
 ``export_scenario`` writes, for one scenario, a folder::
 
-    DIR/<scenario>.ssp            SSP 1.0: SystemStructure.ssd, resources/*.fmu, resources/*.ssv
-    DIR/OspSystemStructure.xml    the same system for OSP tools (libcosim, cosim CLI)
-    DIR/fmu/*.fmu                 the plant FMUs
-    DIR/parameters/*.ssv          the scenario's parameter values, one set per instance
-    DIR/README.txt                the inputs to drive, the outputs to read, the units
+    DIR/<scenario>.ssp             SSP 1.0, a system with an interface: SystemStructure.ssd
+                                   (system connectors for the mirror commands and the outputs a
+                                   user reads), resources/*.fmu, resources/*.ssv
+    DIR/<scenario>.components.ssp  the same components, parameter sets and connections, but no
+                                   system connectors (for OSP libcosim and ecos)
+    DIR/OspSystemStructure.xml     the same system for OSP tools (libcosim, cosim CLI)
+    DIR/fmu/*.fmu                  the plant FMUs
+    DIR/parameters/*.ssv           the scenario's parameter values, one set per instance
+    DIR/README.txt                 the inputs to drive, the outputs to read, the units
 
-The plant is mirror -> target -> left and right cameras, with component-to-component
-connections only (``cosim.plant.plant_connections``). The mirror's inputs are left open: the
-importing tool drives them. With ``bake_parameters`` the FMUs are rebuilt with the scenario's
-values as their start values (in the model description *and* compiled in, so the FMU behaves as
-it declares); the camera FMU is then written once per instance (``PinholeCamera_left.fmu``,
-``PinholeCamera_right.fmu``), since the two cameras differ. The parameter sets are written in
-either case.
+Why two archives: SSP 1.0 joins a system's own connectors to its components with connections
+that omit ``startElement`` or ``endElement``; FMPy's SSP runner and the fmu-manipulation-toolbox
+need them (they drive and read the system through them), while OSP libcosim 0.11 and ecos 0.7
+refuse any connection that does not name two components ("No such node
+(<xmlattr>.startElement)", "No element named: "). Both archives are valid SSP 1.0.
 
-The scenario is checked against the FMUs before anything is written, and the folder is built
-under a temporary sibling name and renamed at the end: it is complete or absent.
-``write_export_docs`` generates ``docs/export.md`` from the FMUs' model descriptions.
+The system is data (``SystemSpec``: components, component-to-component connections, system
+ports), built by ``plant_system`` and rendered by ``render_ssd`` and ``render_osp``; another
+component (a controller FMU) is one more ``Component``, its connections and fewer open ports.
+
+Every component binds its own ``.ssv``; all sets carry one name, the scenario's, because ecos
+groups sets by name and applies one name per ``init`` (libcosim applies each component's first
+set; FMPy's runner applies only a set passed to it, named ``component.variable``).
+
+With ``bake_parameters`` the FMUs are rebuilt with the scenario's values as their start values
+(in the model description *and* compiled in); the camera FMU is then written once per instance
+(``PinholeCamera_left.fmu``, ``PinholeCamera_right.fmu``). The parameter sets are written in
+either case. The scenario is checked against the FMUs before anything is written, and the
+folder is built under a temporary sibling name and renamed at the end: complete or absent.
+``write_export_docs`` (``cosim.export_docs``) generates ``docs/export.md``.
 """
 
 from __future__ import annotations
 
-import copy
 import os
 import re
 import shutil
 import tempfile
 import zipfile
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from xml.sax.saxutils import escape, quoteattr
+from xml.sax.saxutils import quoteattr
 
 from fmpy import read_model_description
 
+from cosim.master import Connection
 from cosim.plant import MODEL_OF, PLANT_ORDER, marker_count_of, plant_connections
 from cosim.scenario import Scenario, ScenarioError, load_scenario
 from cosim.scene import build_scene, check_fmu_parameters
-from fmu.build import MODEL_NAMES, build_fmus
+from fmu.build import MODEL_NAMES, build_fmu, build_fmus, default_build_dir
 from fmu.spec import UNITS
 
 __all__ = [
+    "COMPONENTS_SUFFIX",
+    "DOCS_PATH",
+    "MIRROR_INPUTS",
+    "PLANT_INPUTS",
+    "PLANT_OUTPUTS",
+    "Component",
     "ExportError",
     "ExportResult",
-    "MIRROR_INPUTS",
+    "SystemPort",
+    "SystemSpec",
     "export_scenario",
+    "plant_system",
+    "port_name",
     "render_export_docs",
+    "render_osp",
+    "render_ssd",
+    "render_ssv",
     "write_export_docs",
 ]
 
@@ -58,6 +83,12 @@ SSV_NS = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
 OSP_ANNOTATION_NS = "http://opensimulationplatform.com/SSP/OSPAnnotations"
 OSP_NS = "http://opensimulationplatform.com/MSMI/OSPSystemStructure"
 MIRROR_INPUTS = ("target_a", "target_b", "velocity_a", "velocity_b")
+# the plant's interface: (instance, variable); the system connector is port_name(...)
+PLANT_INPUTS = tuple(("mirror", v) for v in MIRROR_INPUTS)
+PLANT_OUTPUTS = (*((cam, v) for cam in ("left", "right")
+                   for v in ("spot_u", "spot_v", "spot_visible")),
+                 ("mirror", "angle_a"), ("mirror", "angle_b"), ("mirror", "saturated"))
+COMPONENTS_SUFFIX = ".components.ssp"
 DOCS_PATH = Path(__file__).resolve().parent.parent / "docs" / "export.md"
 _SSP_KIND = {"input": "input", "output": "output", "parameter": "parameter"}
 _BASE_UNIT_KEYS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
@@ -72,16 +103,19 @@ class ExportResult:
     """What an export wrote (paths inside ``folder``)."""
 
     folder: Path
-    ssp: Path
+    ssp: Path                      # the system with its interface
     osp: Path
     fmus: dict[str, Path]          # by instance name (left and right may share one file)
     readme: Path
+    components_ssp: Path           # no system connectors: for libcosim and ecos
 
 
-# --------------------------------------------------------------------------- values, XML
+# --------------------------------------------------------------------------- the system
 
 @dataclass(frozen=True)
-class _Var:
+class Var:
+    """One FMU variable as the SSP sees it."""
+
     name: str
     type: str
     causality: str
@@ -89,10 +123,80 @@ class _Var:
     description: str
 
 
-def _variables(fmu: Path) -> list[_Var]:
-    return [_Var(v.name, v.type, v.causality, v.unit, v.description or "")
-            for v in read_model_description(str(fmu)).modelVariables]
+@dataclass(frozen=True)
+class Component:
+    """One FMU instance of the system."""
 
+    name: str
+    fmu: str                       # file name, under resources/ (SSP) or fmu/ (OSP)
+    variables: tuple[Var, ...]
+
+    def variable(self, name: str) -> Var:
+        for var in self.variables:
+            if var.name == name:
+                return var
+        raise KeyError(f"component {self.name!r} has no variable {name!r}")
+
+
+@dataclass(frozen=True)
+class SystemPort:
+    """A connector of the system itself, joined to one connector of one component."""
+
+    kind: str                      # "input" (system -> component) or "output"
+    element: str
+    connector: str
+
+    @property
+    def name(self) -> str:
+        return port_name(self.element, self.connector)
+
+
+@dataclass(frozen=True)
+class SystemSpec:
+    """A flat system of FMUs: what ``render_ssd`` and ``render_osp`` write."""
+
+    name: str
+    description: str
+    components: tuple[Component, ...]
+    connections: tuple[Connection, ...]      # component to component
+    ports: tuple[SystemPort, ...]            # the system's interface
+    step_size: float                         # s
+    stop_time: float                         # s
+
+    def component(self, name: str) -> Component:
+        return next(c for c in self.components if c.name == name)
+
+    def port_var(self, port: SystemPort) -> Var:
+        return self.component(port.element).variable(port.connector)
+
+
+def port_name(element: str, connector: str) -> str:
+    """The system connector of ``element.connector``: ``left_spot_u`` (no dot: tools use dots
+    for hierarchy, and FMPy would confuse it with the component's own connector)."""
+    return f"{element}_{connector}"
+
+
+def variables_of(fmu: Path) -> tuple[Var, ...]:
+    """The variables of an FMU, in model-description order."""
+    return tuple(Var(v.name, v.type, v.causality, v.unit, v.description or "")
+                 for v in read_model_description(str(fmu)).modelVariables)
+
+
+def plant_system(name: str, fmus: Mapping[str, str], variables: Mapping[str, Sequence[Var]],
+                 marker_count: int, step_size: float, stop_time: float) -> SystemSpec:
+    """The plant: mirror -> target -> left and right cameras, open at the mirror commands.
+
+    ``fmus`` and ``variables`` are by instance name.
+    """
+    components = tuple(Component(n, fmus[n], tuple(variables[n])) for n in PLANT_ORDER)
+    ports = (*(SystemPort("input", e, c) for e, c in PLANT_INPUTS),
+             *(SystemPort("output", e, c) for e, c in PLANT_OUTPUTS))
+    return SystemSpec(name, "Laser-steering plant: mirror -> target -> left and right cameras; "
+                      "drive the mirror commands", components,
+                      tuple(plant_connections(marker_count)), ports, step_size, stop_time)
+
+
+# ------------------------------------------------------------------------- values, XML
 
 def _literal(kind: str, value: Value) -> str:
     """A value as XML text for an FMI/SSP type (full float precision)."""
@@ -103,17 +207,29 @@ def _literal(kind: str, value: Value) -> str:
     return repr(float(value))
 
 
-def _typed(kind: str, text: str) -> Value:
-    """The inverse of ``_literal``."""
-    if kind == "Boolean":
-        return text.strip().lower() in ("true", "1")
-    if kind == "Integer":
-        return int(text)
-    return float(text)
+def _type(var: Var, namespace: str = "ssc") -> str:
+    """``<ssc:Real unit="m"/>``: the type element of a connector."""
+    unit = f" unit={quoteattr(var.unit)}" if var.unit and var.type == "Real" else ""
+    return f"<{namespace}:{var.type}{unit}/>"
 
 
-def render_ssv(name: str, values: Mapping[str, Value], variables: Mapping[str, _Var]) -> str:
-    """An SSP parameter set (``.ssv``) of ``values``, typed and with units from the FMU."""
+def _units_of(variables: Sequence[Var]) -> set[str]:
+    return {v.unit for v in variables if v.unit and v.type == "Real"}
+
+
+def _render_units(units: set[str], namespace: str) -> list[str]:
+    lines = [f"  <{namespace}:Units>"]
+    for unit in sorted(units):
+        exponents = " ".join(f'{k}="{UNITS[unit][k]}"' for k in _BASE_UNIT_KEYS
+                             if k in UNITS.get(unit, {}))
+        lines.append(f"    <ssc:Unit name={quoteattr(unit)}><ssc:BaseUnit"
+                     f"{' ' + exponents if exponents else ''}/></ssc:Unit>")
+    lines.append(f"  </{namespace}:Units>")
+    return lines
+
+
+def render_ssv(name: str, values: Mapping[str, Value], variables: Mapping[str, Var]) -> str:
+    """An SSP parameter set (``.ssv``) named ``name``, typed and with units from the FMU."""
     lines = ['<?xml version="1.0" encoding="UTF-8"?>',
              f'<ssv:ParameterSet xmlns:ssv="{SSV_NS}" xmlns:ssc="{SSC_NS}" version="1.0"'
              f" name={quoteattr(name)}>",
@@ -124,125 +240,151 @@ def render_ssv(name: str, values: Mapping[str, Value], variables: Mapping[str, _
         lines.append(f"    <ssv:Parameter name={quoteattr(key)}><ssv:{var.type} "
                      f'value="{_literal(var.type, value)}"{unit}/></ssv:Parameter>')
     lines.append("  </ssv:Parameters>")
-    units = {variables[k].unit for k in values if variables[k].unit and variables[k].type == "Real"}
+    units = _units_of([variables[k] for k in values])
     if units:
-        lines += [line.replace("ssd:", "ssv:") for line in _render_units(units)]
-    lines += ["</ssv:ParameterSet>", ""]
-    return "\n".join(lines)
+        lines += _render_units(units, "ssv")
+    return "\n".join([*lines, "</ssv:ParameterSet>", ""])
 
 
-def _render_units(units: set[str]) -> list[str]:
-    lines = ["  <ssd:Units>"]
-    for unit in sorted(units):
-        exponents = " ".join(f'{k}="{UNITS[unit][k]}"' for k in _BASE_UNIT_KEYS
-                             if k in UNITS.get(unit, {}))
-        lines.append(f"    <ssc:Unit name={quoteattr(unit)}><ssc:BaseUnit"
-                     f"{' ' + exponents if exponents else ''}/></ssc:Unit>")
-    lines.append("  </ssd:Units>")
-    return lines
+def _render_connectors(variables: Sequence[Var], indent: str) -> list[str]:
+    lines = [f"{indent}<ssd:Connectors>"]
+    lines += [f"{indent}  <ssd:Connector name={quoteattr(v.name)} "
+              f'kind="{_SSP_KIND[v.causality]}">{_type(v)}</ssd:Connector>'
+              for v in variables if v.causality in _SSP_KIND]
+    return [*lines, f"{indent}</ssd:Connectors>"]
 
 
-def _render_component(name: str, source: str, variables: list[_Var], ssv: str) -> list[str]:
-    lines = [f"      <ssd:Component name={quoteattr(name)} source={quoteattr(source)}"
-             ' type="application/x-fmu-sharedlibrary">', "        <ssd:Connectors>"]
-    for var in variables:
-        if var.causality not in _SSP_KIND:
-            continue
-        unit = f" unit={quoteattr(var.unit)}" if var.unit and var.type == "Real" else ""
-        lines.append(f"          <ssd:Connector name={quoteattr(var.name)} "
-                     f'kind="{_SSP_KIND[var.causality]}"><ssc:{var.type}{unit}/></ssd:Connector>')
-    lines += ["        </ssd:Connectors>",
-              "        <ssd:ParameterBindings>",
-              f"          <ssd:ParameterBinding source={quoteattr(ssv)}/>",
-              "        </ssd:ParameterBindings>",
-              "      </ssd:Component>"]
-    return lines
+def _render_component(component: Component) -> list[str]:
+    return [f"      <ssd:Component name={quoteattr(component.name)} "
+            f"source={quoteattr('resources/' + component.fmu)}"
+            ' type="application/x-fmu-sharedlibrary">',
+            *_render_connectors(component.variables, "        "),
+            "        <ssd:ParameterBindings>",
+            f"          <ssd:ParameterBinding "
+            f"source={quoteattr(f'resources/{component.name}.ssv')}/>",
+            "        </ssd:ParameterBindings>",
+            "      </ssd:Component>"]
 
 
-def render_ssd(system: str, sources: Mapping[str, str], variables: Mapping[str, list[_Var]],
-               ssv_sources: Mapping[str, str], marker_count: int, step_size: float,
-               stop_time: float) -> str:
-    """``SystemStructure.ssd``: the four components, their connections, units, experiment.
+def _render_connection(start: str | None, start_connector: str, end: str | None,
+                       end_connector: str) -> str:
+    """One ``ssd:Connection``; an omitted element is the system itself."""
+    start_attr = f'startElement="{start}" ' if start else ""
+    end_attr = f'endElement="{end}" ' if end else ""
+    return (f'      <ssd:Connection {start_attr}startConnector="{start_connector}"'
+            f' {end_attr}endConnector="{end_connector}"/>')
 
-    ``sources`` and ``ssv_sources`` are archive paths by instance name; the default experiment
-    carries the OSP fixed-step annotation (libcosim reads the step size from it).
-    """
+
+def _render_port_connection(port: SystemPort) -> str:
+    if port.kind == "input":
+        return _render_connection(None, port.name, port.element, port.connector)
+    return _render_connection(port.element, port.connector, None, port.name)
+
+
+def _render_system_connectors(system: SystemSpec) -> list[str]:
+    ports = [Var(p.name, system.port_var(p).type, p.kind, system.port_var(p).unit, "")
+             for p in system.ports]
+    return _render_connectors(ports, "    ")
+
+
+def _render_experiment(system: SystemSpec) -> list[str]:
+    """Start and stop time, with the OSP fixed-step annotation (libcosim reads the step)."""
+    return [f'  <ssd:DefaultExperiment startTime="0.0" stopTime="{system.stop_time!r}">',
+            "    <ssd:Annotations>",
+            '      <ssc:Annotation type="com.opensimulationplatform">',
+            "        <osp:Algorithm>",
+            f'          <osp:FixedStepAlgorithm baseStepSize="{system.step_size!r}"/>',
+            "        </osp:Algorithm>",
+            "      </ssc:Annotation>",
+            "    </ssd:Annotations>",
+            "  </ssd:DefaultExperiment>"]
+
+
+def render_ssd(system: SystemSpec, *, interface: bool = True) -> str:
+    """``SystemStructure.ssd``: the components with their parameter bindings, the connections,
+    units and the default experiment; with ``interface``, the system's own connectors too,
+    each joined to its component connector."""
     lines = ['<?xml version="1.0" encoding="UTF-8"?>',
              f'<ssd:SystemStructureDescription xmlns:ssd="{SSD_NS}" xmlns:ssc="{SSC_NS}"'
              f' xmlns:ssv="{SSV_NS}" xmlns:osp="{OSP_ANNOTATION_NS}"'
-             f' version="1.0" name={quoteattr(system)} generationTool="lasersteer export">',
-             f'  <ssd:System name={quoteattr(system)} description="Laser-steering plant: mirror '
-             '-&gt; target -&gt; left and right cameras; drive the mirror inputs">',
-             "    <ssd:Elements>"]
-    for name in PLANT_ORDER:
-        lines += _render_component(name, sources[name], variables[name], ssv_sources[name])
+             f' version="1.0" name={quoteattr(system.name)} generationTool="lasersteer export">',
+             f"  <ssd:System name={quoteattr(system.name)}"
+             f" description={quoteattr(system.description)}>"]
+    if interface and system.ports:
+        lines += _render_system_connectors(system)
+    lines.append("    <ssd:Elements>")
+    for component in system.components:
+        lines += _render_component(component)
     lines += ["    </ssd:Elements>", "    <ssd:Connections>"]
-    for connection in plant_connections(marker_count):
+    for connection in system.connections:
         src, src_var, dst, dst_var = connection.split()
-        lines.append(f'      <ssd:Connection startElement="{src}" startConnector="{src_var}"'
-                     f' endElement="{dst}" endConnector="{dst_var}"/>')
+        lines.append(_render_connection(src, src_var, dst, dst_var))
+    if interface:
+        lines += [_render_port_connection(p) for p in system.ports]
     lines += ["    </ssd:Connections>", "  </ssd:System>"]
-    units = {v.unit for vs in variables.values() for v in vs if v.unit and v.type == "Real"}
-    lines += _render_units(units)
-    lines += [f'  <ssd:DefaultExperiment startTime="0.0" stopTime="{stop_time!r}">',
-              "    <ssd:Annotations>",
-              '      <ssc:Annotation type="com.opensimulationplatform">',
-              "        <osp:Algorithm>",
-              f'          <osp:FixedStepAlgorithm baseStepSize="{step_size!r}"/>',
-              "        </osp:Algorithm>",
-              "      </ssc:Annotation>",
-              "    </ssd:Annotations>",
-              "  </ssd:DefaultExperiment>",
-              "</ssd:SystemStructureDescription>", ""]
-    return "\n".join(lines)
+    lines += _render_units(_units_of([v for c in system.components for v in c.variables]),
+                           "ssd")
+    return "\n".join([*lines, *_render_experiment(system), "</ssd:SystemStructureDescription>",
+                      ""])
 
 
-def render_osp(sources: Mapping[str, str], parameters: Mapping[str, Mapping[str, Value]],
-               variables: Mapping[str, list[_Var]], marker_count: int,
-               step_size: float) -> str:
-    """``OspSystemStructure.xml`` (OSP 0.1): simulators, initial values, connections."""
+def render_osp(system: SystemSpec, parameters: Mapping[str, Mapping[str, Value]]) -> str:
+    """``OspSystemStructure.xml`` (OSP 0.1): simulators from ``fmu/``, initial values,
+    connections (OSP has no system connectors: the open inputs stay open)."""
     lines = ['<?xml version="1.0" encoding="UTF-8"?>',
              f'<OspSystemStructure xmlns="{OSP_NS}" version="0.1">',
              "  <StartTime>0.0</StartTime>",
-             f"  <BaseStepSize>{step_size!r}</BaseStepSize>",
+             f"  <BaseStepSize>{system.step_size!r}</BaseStepSize>",
              "  <Algorithm>fixedStep</Algorithm>",
              "  <Simulators>"]
-    for name in PLANT_ORDER:
-        types = {v.name: v.type for v in variables[name]}
-        lines.append(f"    <Simulator name={quoteattr(name)} source={quoteattr(sources[name])}>")
+    for component in system.components:
+        lines.append(f"    <Simulator name={quoteattr(component.name)} "
+                     f"source={quoteattr('fmu/' + component.fmu)}>")
         lines.append("      <InitialValues>")
-        for key, value in parameters[name].items():
-            kind = types[key]
+        for key, value in parameters.get(component.name, {}).items():
+            kind = component.variable(key).type
             lines.append(f"        <InitialValue variable={quoteattr(key)}><{kind} "
                          f'value="{_literal(kind, value)}"/></InitialValue>')
         lines += ["      </InitialValues>", "    </Simulator>"]
     lines += ["  </Simulators>", "  <Connections>"]
-    for connection in plant_connections(marker_count):
+    for connection in system.connections:
         src, src_var, dst, dst_var = connection.split()
         lines.append(f'    <VariableConnection><Variable simulator="{src}" name="{src_var}"/>'
                      f'<Variable simulator="{dst}" name="{dst_var}"/></VariableConnection>')
-    lines += ["  </Connections>", "</OspSystemStructure>", ""]
-    return "\n".join(lines)
+    return "\n".join([*lines, "  </Connections>", "</OspSystemStructure>", ""])
 
 
 # ------------------------------------------------------------------------------ README
 
-def render_readme(scenario: Scenario, fmus: Mapping[str, str], ssp_name: str,
+def _port_lines(system: SystemSpec, kind: str) -> str:
+    rows = []
+    for port in (p for p in system.ports if p.kind == kind):
+        var = system.port_var(port)
+        rows.append(f"  {port.name:<19} {port.element + '.' + port.connector:<20} "
+                    f"{var.unit or var.type}")
+    return "\n".join(rows)
+
+
+def render_readme(scenario: Scenario, system: SystemSpec, ssp_name: str,
                   marker_count: int, baked: bool) -> str:
     """``README.txt``: what is in the folder, what to drive, what to read, the units."""
-    s = scenario["scenario"]
     sweep = ("The scenario's [sweep] is not exported: this is its base case.\n"
              if scenario["sweep"] else "")
-    fmu_lines = "\n".join(f"  {name:<7} {fmus[name]}" for name in PLANT_ORDER)
-    values = ("baked into the FMUs as start values; also in parameters/*.ssv, the SSP and\n"
+    fmu_lines = "\n".join(f"  {c.name:<7} {c.fmu}" for c in system.components)
+    values = ("baked into the FMUs as start values; also in parameters/*.ssv, the SSPs and\n"
               "  OspSystemStructure.xml" if baked else
-              "in parameters/<instance>.ssv, in the SSP and in OspSystemStructure.xml; the FMUs\n"
+              "in parameters/<instance>.ssv, in the SSPs and in OspSystemStructure.xml; the FMUs\n"
               "  keep their own defaults (apply the set, or export with --bake-parameters)")
+    components_ssp = ssp_name.removesuffix(".ssp") + COMPONENTS_SUFFIX
     return f"""lasersteer export of scenario '{scenario.name}'
 {scenario['scenario']['description']}
 
 Files
-  {ssp_name}  SSP 1.0 archive: SystemStructure.ssd, resources/*.fmu, resources/*.ssv
+  {ssp_name}  SSP 1.0 archive: a system with an interface (system connectors below);
+      SystemStructure.ssd, resources/*.fmu, resources/*.ssv. FMPy's SSP runner,
+      fmu-manipulation-toolbox, OMSimulator.
+  {components_ssp}  the same components, parameter sets and connections without
+      system connectors: OSP libcosim and ecos (they refuse connections to the system).
   OspSystemStructure.xml  the same system for OSP (libcosim, cosim): FMUs from fmu/
   fmu/                  the FMI 2.0 Co-Simulation FMUs (linux64 binary + C sources inside)
   parameters/           the scenario's parameter values, one SSP parameter set per instance
@@ -250,20 +392,23 @@ Instances (FMU files)
 {fmu_lines}
 Parameter values:
   {values}.
+  Every set is named '{system.name}' (ecos: init(parameter_set='{system.name}')).
 
 {sweep}System: mirror -> target -> left and right cameras, stepped in that order by our master
-(Gauss-Seidel); OSP libcosim steps them Jacobi-style, every input from the previous
-communication point, so its results lag ours by one step per connection.
-Connections ({len(plant_connections(marker_count))}, all component to component):
+(Gauss-Seidel); OSP libcosim and ecos step them Jacobi-style, every input from the previous
+communication point, so their results lag ours by one step per connection.
+Connections ({len(system.connections)} component to component):
   mirror.beam_origin_*, mirror.beam_dir_*  -> target.beam_origin_*, target.beam_dir_*
   target.spot_*, target.marker_<i>_*       -> left/right.spot_*, left/right.marker_<i>_*
   target.spot_hit                          -> left/right.spot_present
-Default experiment: start 0 s, stop {s['duration']!r} s, fixed step {s['step_size']!r} s.
+Default experiment: start 0 s, stop {system.stop_time!r} s, fixed step {system.step_size!r} s.
 Cameras sample at {scenario['cameras']['frame_rate']!r} frames/s (outputs hold between frames).
 
 Inputs you must drive (the controller's command; nothing else is left open)
   mirror.target_a, mirror.target_b      rad    mechanical tilt set-points (like E-727 MOV)
   mirror.velocity_a, mirror.velocity_b  rad/s  slew-rate limits (like VEL); <= 0: no limit
+System input connectors of {ssp_name}:
+{_port_lines(system, "input")}
 
 Outputs to read
   left.spot_u, left.spot_v, right.spot_u, right.spot_v  px  detected laser spot
@@ -271,66 +416,42 @@ Outputs to read
   left.marker_<i>_u, left.marker_<i>_v (and right)      px  path markers, i = 1..{marker_count}
   left.frame_count, left.frame_time (and right)         frames, s
   mirror.angle_a, mirror.angle_b                        rad  actual tilts
+  mirror.saturated                                      Boolean  a target was clamped
   target.spot_x, target.spot_y, target.spot_z          m    true spot (world frame)
   target.spot_hit                                       Boolean
+System output connectors of {ssp_name}:
+{_port_lines(system, "output")}
 
 Units: SI everywhere (m, rad, s, rad/s, Hz); image coordinates in px (OpenCV: u right, v
-down). Every variable, its unit and range: docs/export.md in the lasersteer repository.
+down). Every variable, its unit and range, and the lines that run this export in FMPy, ecos,
+libcosim and an fmu-manipulation-toolbox container: docs/export.md in the lasersteer repository.
 """
 
 
-# ------------------------------------------------------------------------------ baking
+# ------------------------------------------------------------------------------ FMUs
 
-def _bake_fmu(model: str, values: Mapping[str, Value], out: Path, marker_count: int,
-              note: str) -> None:
-    """Rebuild ``model`` with ``values`` as its start values (XML and compiled in)."""
-    from fmu import build
-    from fmu.spec import load_spec, render_model_description
-
-    spec = copy.deepcopy(load_spec(build.models_dir() / model / "variables.toml"))
-    spec.description = f"{spec.description} [start values: {note}]"
-    for var in spec.variables:
-        names = var.element_names(marker_count)
-        if var.causality != "parameter" or not any(n in values for n in names):
-            continue
-        starts = [values.get(n, s) for n, s in zip(names, var.start_values(marker_count),
-                                                   strict=True)]
-        cast = {"Real": float, "Integer": int, "Boolean": bool}[var.type]
-        if var.is_array:
-            var.start = "(" + ", ".join(repr(cast(s)) for s in starts) + ",)[i - 1]"
-        else:
-            var.start = cast(starts[0])
-    files = build._sources(model, spec, marker_count)
-    description = render_model_description(spec, marker_count, list(build.SOURCE_FILES),
-                                           "lasersteer export --bake-parameters")
-    with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{model}-") as tmp:
-        staging = Path(tmp)
-        (staging / "sources").mkdir()
-        for name, content in files.items():
-            (staging / "sources" / name).write_bytes(content)
-        (staging / "modelDescription.xml").write_text(description, encoding="utf-8")
-        binary_dir = staging / "binaries" / build.fmpy.platform
-        binary_dir.mkdir(parents=True)
-        build._compile(build.find_compiler(), staging / "sources",
-                       binary_dir / f"{model}{build.fmpy.sharedLibraryExtension}")
-        build._pack(staging, out)
+_BAKED_NAMES = {"mirror": "MirrorS334.fmu", "target": "DeformableTarget.fmu",
+                "left": "PinholeCamera_left.fmu", "right": "PinholeCamera_right.fmu"}
 
 
 def _write_fmus(folder: Path, fmu_paths: Mapping[str, Path],
                 parameters: Mapping[str, Mapping[str, Value]], marker_count: int,
-                bake: bool, scenario_name: str) -> dict[str, str]:
-    """The FMU files under ``folder``; returns each instance's file name."""
+                bake_dir: Path | None) -> dict[str, str]:
+    """The FMU files under ``folder``; returns each instance's file name.
+
+    With ``bake_dir``, each instance's FMU is built there with its parameters as start values
+    (``fmu.build`` rebuilds only what changed) and copied in.
+    """
     folder.mkdir()
-    if not bake:
+    if bake_dir is None:
         for model in MODEL_NAMES:
             shutil.copyfile(fmu_paths[model], folder / f"{model}.fmu")
         return {name: f"{MODEL_OF[name]}.fmu" for name in PLANT_ORDER}
-    names = {"mirror": "MirrorS334.fmu", "target": "DeformableTarget.fmu",
-             "left": "PinholeCamera_left.fmu", "right": "PinholeCamera_right.fmu"}
     for instance in PLANT_ORDER:
-        _bake_fmu(MODEL_OF[instance], parameters[instance], folder / names[instance],
-                  marker_count, f"scenario {scenario_name}, instance {instance}")
-    return names
+        built = build_fmu(MODEL_OF[instance], bake_dir, marker_count=marker_count,
+                          start_values=parameters[instance], filename=_BAKED_NAMES[instance])
+        shutil.copyfile(built, folder / _BAKED_NAMES[instance])
+    return dict(_BAKED_NAMES)
 
 
 # ------------------------------------------------------------------------------ export
@@ -363,33 +484,51 @@ def _pack_ssp(path: Path, files: Mapping[str, bytes | Path]) -> None:
                 zf.writestr(arcname, content)
 
 
+def _write_parameter_sets(folder: Path, system: SystemSpec,
+                          parameters: Mapping[str, Mapping[str, Value]]) -> dict[str, str]:
+    """``parameters/<instance>.ssv``, each set named after the system; returns the texts."""
+    folder.mkdir()
+    texts = {}
+    for component in system.components:
+        by_name = {v.name: v for v in component.variables}
+        texts[component.name] = render_ssv(system.name, parameters.get(component.name, {}),
+                                           by_name)
+        (folder / f"{component.name}.ssv").write_text(texts[component.name], encoding="utf-8")
+    return texts
+
+
+def _write_ssps(staging: Path, system: SystemSpec, ssv: Mapping[str, str]) -> tuple[Path, Path]:
+    """``<name>.ssp`` (with the system's interface) and ``<name>.components.ssp`` (without)."""
+    resources: dict[str, bytes | Path] = {
+        f"resources/{f}": staging / "fmu" / f
+        for f in sorted({c.fmu for c in system.components})}
+    resources |= {f"resources/{n}.ssv": text.encode() for n, text in ssv.items()}
+    paths = staging / f"{system.name}.ssp", staging / f"{system.name}{COMPONENTS_SUFFIX}"
+    for path, interface in zip(paths, (True, False), strict=True):
+        ssd = render_ssd(system, interface=interface).encode()
+        _pack_ssp(path, {"SystemStructure.ssd": ssd, **resources})
+    return paths
+
+
 def _write_export(staging: Path, scenario: Scenario, fmu_paths: Mapping[str, Path],
-                  parameters: Mapping[str, Mapping[str, Value]], bake: bool) -> ExportResult:
+                  parameters: Mapping[str, Mapping[str, Value]],
+                  bake_dir: Path | None) -> ExportResult:
     """Every file of the export, into ``staging``."""
     markers = marker_count_of(fmu_paths["DeformableTarget"])
-    files = _write_fmus(staging / "fmu", fmu_paths, parameters, markers, bake, scenario.name)
-    variables = {n: _variables(staging / "fmu" / files[n]) for n in PLANT_ORDER}
-    by_name = {n: {v.name: v for v in variables[n]} for n in PLANT_ORDER}
-    (staging / "parameters").mkdir()
-    ssv = {n: render_ssv(n, parameters[n], by_name[n]) for n in PLANT_ORDER}
-    for name, text in ssv.items():
-        (staging / "parameters" / f"{name}.ssv").write_text(text, encoding="utf-8")
+    files = _write_fmus(staging / "fmu", fmu_paths, parameters, markers, bake_dir)
     s = scenario["scenario"]
-    ssd = render_ssd(scenario.name, {n: f"resources/{files[n]}" for n in PLANT_ORDER}, variables,
-                     {n: f"resources/{n}.ssv" for n in PLANT_ORDER}, markers, s["step_size"],
-                     s["duration"])
-    content: dict[str, bytes | Path] = {"SystemStructure.ssd": ssd.encode()}
-    content |= {f"resources/{f}": staging / "fmu" / f for f in sorted(set(files.values()))}
-    content |= {f"resources/{n}.ssv": text.encode() for n, text in ssv.items()}
-    ssp = staging / f"{scenario.name}.ssp"
-    _pack_ssp(ssp, content)
+    system = plant_system(scenario.name, files,
+                          {n: variables_of(staging / "fmu" / files[n]) for n in PLANT_ORDER},
+                          markers, s["step_size"], s["duration"])
+    ssv = _write_parameter_sets(staging / "parameters", system, parameters)
+    ssp, components_ssp = _write_ssps(staging, system, ssv)
     osp = staging / "OspSystemStructure.xml"
-    osp.write_text(render_osp({n: f"fmu/{files[n]}" for n in PLANT_ORDER}, parameters,
-                              variables, markers, s["step_size"]), encoding="utf-8")
+    osp.write_text(render_osp(system, parameters), encoding="utf-8")
     readme = staging / "README.txt"
-    readme.write_text(render_readme(scenario, files, ssp.name, markers, bake), encoding="utf-8")
+    readme.write_text(render_readme(scenario, system, ssp.name, markers, bake_dir is not None),
+                      encoding="utf-8")
     return ExportResult(staging, ssp, osp, {n: staging / "fmu" / files[n] for n in PLANT_ORDER},
-                        readme)
+                        readme, components_ssp)
 
 
 def _move_into_place(staging: Path, out: Path) -> None:
@@ -408,7 +547,7 @@ def _move_into_place(staging: Path, out: Path) -> None:
 
 def export_scenario(scenario: Scenario | str | Path, out: Path, *, bake_parameters: bool = False,
                     fmu_dir: Path | None = None) -> ExportResult:
-    """Export ``scenario``'s plant to the folder ``out`` (FMUs, SSP, OSP file, README).
+    """Export ``scenario``'s plant to the folder ``out`` (FMUs, SSPs, OSP file, README).
 
     Parameters
     ----------
@@ -419,7 +558,8 @@ def export_scenario(scenario: Scenario | str | Path, out: Path, *, bake_paramete
     bake_parameters : bool
         Rebuild the FMUs with the scenario's values as their start values.
     fmu_dir : Path, optional
-        Where the plant FMUs are built (default ``build/fmu``).
+        Where the plant FMUs are built (default ``build/fmu``); baked FMUs are built under
+        ``<fmu_dir>/baked/<scenario>``.
 
     Returns
     -------
@@ -443,11 +583,13 @@ def export_scenario(scenario: Scenario | str | Path, out: Path, *, bake_paramete
                             "letters, digits, '.', '_' and '-'")
     fmu_paths = build_fmus(fmu_dir)
     parameters = _plant_parameters(scenario, fmu_paths)
+    bake_dir = (Path(fmu_dir or default_build_dir()) / "baked" / scenario.name
+                if bake_parameters else None)
     out.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.partial-"))
     staging.chmod(0o755)  # mkdtemp makes it private; the export is an ordinary folder
     try:
-        written = _write_export(staging, scenario, fmu_paths, parameters, bake_parameters)
+        written = _write_export(staging, scenario, fmu_paths, parameters, bake_dir)
         _move_into_place(staging, out)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
@@ -457,162 +599,22 @@ def export_scenario(scenario: Scenario | str | Path, out: Path, *, bake_paramete
         return out / path.relative_to(staging)
 
     return ExportResult(out, moved(written.ssp), moved(written.osp),
-                        {n: moved(p) for n, p in written.fmus.items()}, moved(written.readme))
+                        {n: moved(p) for n, p in written.fmus.items()}, moved(written.readme),
+                        moved(written.components_ssp))
 
 
 # ------------------------------------------------------------------------------- docs
 
-def _group(name: str) -> str:
-    """``marker_17_x`` -> ``marker_<i>_x``: one row per array."""
-    return re.sub(r"^marker_\d+_", "marker_<i>_", name)
-
-
-def _table(fmu: Path, causality: str, marker_count: int) -> list[str]:
-    rows, seen = [], set()
-    for v in read_model_description(str(fmu)).modelVariables:
-        if v.causality != causality or _group(v.name) in seen:
-            continue
-        seen.add(_group(v.name))
-        grouped = _group(v.name) != v.name
-        start = "" if v.start is None or grouped else str(v.start)
-        desc = re.sub(r"\b([Mm]arker) \d+\b", r"\1 i", v.description or "")
-        if grouped:
-            desc += f" (i = 1..{marker_count})"
-        bounds = "" if v.min is None and v.max is None else f"[{v.min or ''}, {v.max or ''}]"
-        rows.append(f"| `{_group(v.name)}` | {v.type} | {v.unit or ''} | {start} | {bounds} | "
-                    f"{escape(desc).replace('|', '/')} |")
-    head = ["| name | type | unit | start | range | description |", "|---|---|---|---|---|---|"]
-    return head + rows if rows else ["(none)"]
-
-
-def _fmu_section(model: str, fmu: Path, marker_count: int) -> list[str]:
-    md = read_model_description(str(fmu))
-    lines = [f"### {model}", "", md.description or "", "",
-             f"Default experiment: step {md.defaultExperiment.stepSize} s, stop "
-             f"{md.defaultExperiment.stopTime} s. Instances in the plant: "
-             f"{', '.join(n for n in PLANT_ORDER if MODEL_OF[n] == model)}.", ""]
-    for causality, title in (("input", "Inputs"), ("output", "Outputs"),
-                             ("parameter", "Parameters")):
-        lines += [f"#### {title}", "", *_table(fmu, causality, marker_count), ""]
-    return lines
-
-
-_DOCS_HEAD = """# Exporting the plant to other tools
-
-<!-- Generated by cosim.export.write_export_docs from the FMUs' model descriptions; do not
-edit by hand: run `python -c "from cosim.export import write_export_docs; write_export_docs()"`.
-A test checks that this file matches the FMUs. -->
-
-```
-lasersteer export <scenario> --out DIR [--bake-parameters] [--set SECTION.KEY=VALUE ...]
-```
-
-writes, for one scenario:
-
-| file | what |
-|---|---|
-| `DIR/<scenario>.ssp` | SSP 1.0: `SystemStructure.ssd`; FMUs, `.ssv` sets in `resources/` |
-| `DIR/OspSystemStructure.xml` | the same system for OSP tools; it loads the FMUs from `DIR/fmu/` |
-| `DIR/fmu/*.fmu` | the plant FMUs (FMI 2.0 Co-Simulation, linux64 binary and C sources inside) |
-| `DIR/parameters/*.ssv` | the scenario's parameter values, one set per instance |
-| `DIR/README.txt` | the inputs to drive, the outputs to read, the units |
-
-The system is mirror -> target -> left and right cameras ({connections} connections for
-{markers} markers, all component to component). Only the mirror's four inputs are open: your
-controller drives `mirror.target_a`, `mirror.target_b` (rad) and `mirror.velocity_a`,
-`mirror.velocity_b` (rad/s), and reads the cameras' `spot_u`, `spot_v`, `marker_<i>_u`,
-`marker_<i>_v` (px). The default experiment is the scenario's: fixed step `scenario.step_size`,
-stop time `scenario.duration` (in the SSD as an OSP `FixedStepAlgorithm` annotation and in the
-OSP file as `BaseStepSize`). A scenario whose values the FMUs refuse is reported and nothing is
-written; a failed export leaves no folder behind.
-
-By default the FMUs are the ones `lasersteer build-fmus` builds, with their own defaults, and
-the scenario's values come as parameter sets. With `--bake-parameters` the FMUs are rebuilt with
-the scenario's values as start values, both in `modelDescription.xml` and compiled in, so a tool
-that ignores parameter sets still runs the scenario's plant; the camera is then written twice,
-`PinholeCamera_left.fmu` and `PinholeCamera_right.fmu`.
-
-The test suite checks the export for real: the `.ssp` and the OSP file load in OSP libcosim and,
-driven with the same mirror commands, give the same camera outputs as our master (to 1e-9
-relative); FMPy reads and validates the `.ssd`; the exported FMUs pass `validate_fmu`; and our
-master runs a plant given as an `.ssp` (`cosim.ssp_import.open_ssp_plant`), so
-export -> edit a parameter in another tool -> import -> run works.
-
-## Using the export
-
-### OSP libcosim (Python: `pip install libcosimpy`), cosim CLI
-
-```python
-from libcosimpy.CosimExecution import CosimExecution
-from libcosimpy.CosimManipulator import CosimManipulator
-from libcosimpy.CosimObserver import CosimObserver
-
-execution = CosimExecution.from_ssp_file("DIR/<scenario>.ssp")   # or:
-# execution = CosimExecution.from_osp_config_file("DIR/OspSystemStructure.xml")
-mirror = execution.slave_index_from_instance_name("mirror")
-left = execution.slave_index_from_instance_name("left")
-refs = {{v.name.decode(): v.reference for v in execution.slave_variables(mirror)}}
-drive = CosimManipulator.create_override()
-execution.add_manipulator(drive)
-observer = CosimObserver.create_last_value()
-execution.add_observer(observer)
-drive.slave_real_values(mirror, [refs["target_a"], refs["target_b"]], [0.01, -0.005])
-execution.step()  # one step of the SSD's fixed step size; set the inputs again before each
-```
-
-The step size comes from the SSD's annotation (or `from_ssp_file(path, step_size_ns)`);
-libcosim's solver is Jacobi: every input is read from the previous communication point. The
-cosim command-line tool runs the folder: `cosim run DIR --output-dir=DIR/results -v` (it reads
-`OspSystemStructure.xml`; `cosim help run` lists the begin time and duration options).
-
-### OpenModelica (OMSimulator)
-
-`OMSimulator DIR/<scenario>.ssp` imports the archive with its parameter sets (or, in Python,
-`oms_importFile("DIR/<scenario>.ssp")`); set the fixed step to the scenario's step size (see
-`OMSimulator --help`, or `oms_setFixedStepSize`). Connect your controller to the four mirror
-inputs, or add it as another FMU in the SSP. In OMEdit: File > Open Model > the `.ssp`.
-
-### Simulink (FMU Import block)
-
-Add one FMU Import block per instance: `MirrorS334.fmu`, `DeformableTarget.fmu` and two
-`PinholeCamera.fmu` blocks (left, right). Wire them as in the connection list above (the SSD is
-the complete list). Enter the values of `DIR/parameters/<instance>.ssv` as the block parameters,
-or export with `--bake-parameters` and use the baked FMUs as they are. Use a fixed-step solver
-with the scenario's step size. The FMUs carry a linux64 binary; on other platforms rebuild them
-from their sources first (`fmpy compile X.fmu`).
-
-### Dymola
-
-File > Import > FMU for each FMU (co-simulation), or import the `.ssp` where SSP import is
-available; parameters as for Simulink (the `.ssv` files, or `--bake-parameters`). Sample the
-cameras' outputs at their frame rate; they hold between frames.
-
-These three tools were not run here (not installed); the libcosim and FMPy checks are.
-
-## The FMUs: inputs, outputs and parameters
-
-Tables generated from each FMU's `modelDescription.xml`; `marker_<i>_...` stands for the
-{markers} per-marker variables (i = 1..{markers}). Units are SI; `px` is pixels, `1`
-dimensionless.
-
-"""
-
-
 def render_export_docs(fmu_paths: Mapping[str, Path] | None = None) -> str:
-    """The text of ``docs/export.md``, generated from the FMUs' model descriptions."""
-    fmu_paths = fmu_paths or build_fmus()
-    markers = marker_count_of(fmu_paths["DeformableTarget"])
-    lines = [_DOCS_HEAD.format(connections=len(plant_connections(markers)), markers=markers)]
-    for model in MODEL_NAMES:
-        lines += _fmu_section(model, fmu_paths[model], markers)
-    return "\n".join(lines).rstrip() + "\n"
+    """The text of ``docs/export.md`` (see ``cosim.export_docs``)."""
+    from cosim.export_docs import render_export_docs as render
+
+    return render(fmu_paths)
 
 
 def write_export_docs(path: Path | None = None,
                       fmu_paths: Mapping[str, Path] | None = None) -> Path:
     """Write ``docs/export.md`` (or ``path``) from the FMUs' model descriptions."""
-    from cosim.results import write_atomic
+    from cosim.export_docs import write_export_docs as write
 
-    path = Path(path or DOCS_PATH)
-    write_atomic(path, render_export_docs(fmu_paths).encode())
-    return path
+    return write(path, fmu_paths)

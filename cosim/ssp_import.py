@@ -8,9 +8,15 @@ over the component's, as SSP 1.0 orders them) and the component-to-component con
 parameters, in plant order, so that ``run_closed_loop(scenario, plant.fmu_paths,
 blocks=plant.blocks)`` or ``CoSimulation(plant.blocks, plant.connections, ...)`` runs it.
 
+The system's own connectors (``ssd:System/ssd:Connectors``, joined to components by connections
+that omit ``startElement`` or ``endElement``) are its interface: ``SspSystem.inputs`` names the
+component inputs each system input drives (our master drives them: they are the controller's
+commands) and ``SspSystem.outputs`` the component output each system output shows.
+
 Supported: FMU components in a flat system, parameter sets (Real, Integer, Boolean, with an
-optional binding ``prefix``), connections without transformations. Anything else (nested
-systems, parameter mappings, linear transformations) raises ``SspError`` naming it.
+optional binding ``prefix``), connections without transformations, system connectors. Anything
+else (nested systems, parameter mappings, linear transformations, a connection from a system
+connector straight to another) raises ``SspError`` naming it.
 """
 
 from __future__ import annotations
@@ -50,6 +56,8 @@ class SspSystem:
     connections: list[Connection]
     step_size: float | None = None                # s, from the OSP fixed-step annotation
     stop_time: float | None = None                # s
+    inputs: dict[str, list[str]] = field(default_factory=dict)   # system input -> "c.v" fed
+    outputs: dict[str, str] = field(default_factory=dict)        # system output -> "c.v" shown
 
 
 def _parse_value(where: str, node: etree._Element) -> Value:
@@ -120,20 +128,54 @@ def _apply_system_bindings(ssp: Path, values: dict[str, Value],
         parameters[component][name] = value
 
 
-def _connections(ssp: Path, system: etree._Element, names: set[str]) -> list[Connection]:
-    out = []
+@dataclass
+class _Wiring:
+    """A system's connections: component to component, and to its own connectors."""
+
+    connections: list[Connection] = field(default_factory=list)
+    inputs: dict[str, list[str]] = field(default_factory=dict)
+    outputs: dict[str, str] = field(default_factory=dict)
+
+
+def _system_connectors(system: etree._Element) -> dict[str, str]:
+    """The system's own connectors: kind by name."""
+    return {c.get("name"): c.get("kind")
+            for c in system.findall("ssd:Connectors/ssd:Connector", NS)}
+
+
+def _wire_port(ssp: Path, text: str, wiring: _Wiring, ports: dict[str, str],
+               start: str | None, start_var: str, end: str | None, end_var: str) -> None:
+    """A connection between a system connector and a component's connector."""
+    port, kind, inner = ((start_var, "input", f"{end}.{end_var}") if start is None
+                         else (end_var, "output", f"{start}.{start_var}"))
+    if start is None and end is None:
+        raise SspError(f"{ssp}: connection {text} joins two system connectors; not supported")
+    if ports.get(port) not in (kind, "inout"):
+        raise SspError(f"{ssp}: connection {text}: the system has no {kind} connector "
+                       f"{port!r} (ssd:System/ssd:Connectors)")
+    if kind == "input":
+        wiring.inputs.setdefault(port, []).append(inner)
+    else:
+        wiring.outputs[port] = inner
+
+
+def _connections(ssp: Path, system: etree._Element, names: set[str]) -> _Wiring:
+    wiring, ports = _Wiring(), _system_connectors(system)
     for c in system.findall("ssd:Connections/ssd:Connection", NS):
         start, end = c.get("startElement"), c.get("endElement")
-        text = f"{start}.{c.get('startConnector')} -> {end}.{c.get('endConnector')}"
-        if start not in names or end not in names:
-            raise SspError(f"{ssp}: connection {text} must join two components (startElement "
-                           f"and endElement among {sorted(names)})")
+        start_var, end_var = c.get("startConnector"), c.get("endConnector")
+        text = f"{start or '(system)'}.{start_var} -> {end or '(system)'}.{end_var}"
+        if any(e is not None and e not in names for e in (start, end)):
+            raise SspError(f"{ssp}: connection {text} must join components (startElement "
+                           f"and endElement among {sorted(names)}) or a system connector")
         if any(isinstance(child.tag, str) and etree.QName(child).localname.endswith(
                 "Transformation") for child in c):
             raise SspError(f"{ssp}: connection {text} has a transformation; not supported")
-        out.append(Connection(f"{start}.{c.get('startConnector')}",
-                              f"{end}.{c.get('endConnector')}"))
-    return out
+        if start is None or end is None:
+            _wire_port(ssp, text, wiring, ports, start, start_var, end, end_var)
+        else:
+            wiring.connections.append(Connection(f"{start}.{start_var}", f"{end}.{end_var}"))
+    return wiring
 
 
 def _experiment(root: etree._Element) -> tuple[float | None, float | None]:
@@ -168,8 +210,9 @@ def read_ssp(ssp: Path) -> SspSystem:
     except (zipfile.BadZipFile, etree.XMLSyntaxError) as error:
         raise SspError(f"{ssp} is not a readable SSP archive: {error}") from None
     step, stop = _experiment(root)
-    return SspSystem(root.get("name", ssp.stem), sources, parameters,
-                     _connections(ssp, system, set(sources)), step, stop)
+    wiring = _connections(ssp, system, set(sources))
+    return SspSystem(root.get("name", ssp.stem), sources, parameters, wiring.connections, step,
+                     stop, wiring.inputs, wiring.outputs)
 
 
 @dataclass

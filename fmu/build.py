@@ -8,12 +8,14 @@ An FMU is rebuilt only when its inputs (sources, generated files, compiler, flag
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import os
 import shutil
 import subprocess
 import tempfile
 import zipfile
+from collections.abc import Mapping
 from pathlib import Path
 
 import fmpy
@@ -40,6 +42,7 @@ SOURCE_FILES = ("fmu_core.c", "fmi2_shim.c", "model.c")  # compiled, in this ord
 CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden",
           "-Wall", "-Wextra", "-Werror")
 REPO_ROOT = Path(__file__).resolve().parent.parent
+StartValue = float | int | bool
 
 
 class BuildError(RuntimeError):
@@ -87,6 +90,35 @@ def _sources(name: str, spec: ModelSpec, marker_count: int) -> dict[str, bytes]:
     return files
 
 
+def _with_start_values(spec: ModelSpec, values: Mapping[str, StartValue],
+                       marker_count: int) -> ModelSpec:
+    """A copy of ``spec`` whose parameters start at ``values`` (by element name).
+
+    Raises
+    ------
+    BuildError
+        A name is not a parameter of the model.
+    """
+    spec = copy.deepcopy(spec)
+    parameters = {n for v in spec.variables if v.causality == "parameter"
+                  for n in v.element_names(marker_count)}
+    unknown = sorted(set(values) - parameters)
+    if unknown:
+        raise BuildError(f"{spec.identifier}: start values for {unknown}, which are not "
+                         "parameters of the model")
+    for var in spec.variables:
+        names = var.element_names(marker_count)
+        if not any(n in values for n in names):
+            continue
+        cast = {"Real": float, "Integer": int, "Boolean": bool}[var.type]
+        starts = [cast(values.get(n, s)) for n, s in
+                  zip(names, var.start_values(marker_count), strict=True)]
+        var.start = ("(" + ", ".join(map(repr, starts)) + ",)[i - 1]" if var.is_array
+                     else starts[0])
+    spec.description += f" [start values of {len(values)} parameters baked in]"
+    return spec
+
+
 def _compiler_identity(cc: str) -> str:
     result = subprocess.run([cc, "--version"], capture_output=True, text=True)
     return result.stdout.splitlines()[0] if result.stdout else cc
@@ -122,7 +154,9 @@ def _pack(staging: Path, fmu_path: Path) -> None:
 
 def build_fmu(name: str, out_dir: Path | None = None, *,
               marker_count: int = DEFAULT_MARKER_COUNT, cc: str | None = None,
-              force: bool = False) -> Path:
+              force: bool = False,
+              start_values: Mapping[str, StartValue] | None = None,
+              filename: str | None = None) -> Path:
     """Build ``<out_dir>/<name>.fmu`` unless an identical build is already there.
 
     Parameters
@@ -137,6 +171,12 @@ def build_fmu(name: str, out_dir: Path | None = None, *,
         C compiler (default ``$CC``, ``cc`` or ``gcc``).
     force : bool
         Rebuild even if nothing changed.
+    start_values : mapping, optional
+        Parameter values (by variable name, ``marker_3_rho`` for an array element) to build in
+        as the start values, both in ``modelDescription.xml`` and in the compiled defaults, so
+        that the FMU behaves as it declares.
+    filename : str, optional
+        The FMU's file name in ``out_dir`` (default ``<name>.fmu``).
 
     Returns
     -------
@@ -151,15 +191,20 @@ def build_fmu(name: str, out_dir: Path | None = None, *,
         raise BuildError(f"unknown model '{name}'; expected one of {', '.join(MODEL_NAMES)}")
     if not 1 <= marker_count <= MAX_MARKER_COUNT:
         raise BuildError(f"marker_count must be in [1, {MAX_MARKER_COUNT}], got {marker_count}")
+    if filename is not None and (Path(filename).name != filename or not filename.endswith(".fmu")):
+        raise BuildError(f"filename must be a plain file name ending in .fmu, got {filename!r}")
     out_dir = Path(out_dir or default_build_dir())
     out_dir.mkdir(parents=True, exist_ok=True)
     compiler = find_compiler(cc)
     spec = load_spec(models_dir() / name / "variables.toml")
+    if start_values:
+        spec = _with_start_values(spec, start_values, marker_count)
     files = _sources(name, spec, marker_count)
     description = render_model_description(spec, marker_count, list(SOURCE_FILES),
                                            f"lasersteer fmu.build (fmpy {fmpy.__version__})")
     fingerprint = _fingerprint(files, description, compiler)
-    fmu_path, stamp = out_dir / f"{name}.fmu", out_dir / f".{name}.fingerprint"
+    fmu_path = out_dir / (filename or f"{name}.fmu")
+    stamp = out_dir / f".{fmu_path.stem}.fingerprint"
     if not force and fmu_path.is_file() and stamp.is_file() and stamp.read_text() == fingerprint:
         return fmu_path
     with tempfile.TemporaryDirectory(dir=out_dir, prefix=f".{name}-") as tmp:

@@ -1,8 +1,9 @@
 """The export to other tools (cosim.export) and the SSP import (cosim.ssp_import).
 
-Oracles: OSP libcosim, an independent co-simulation engine, runs the exported .ssp and the OSP
-file and must give the same camera outputs as our master (same Jacobi scheme) to 1e-9; FMPy
-validates the .ssd and .ssv files against the SSP 1.0 schemas; validate_fmu() == []; baked FMUs
+Oracles: OSP libcosim, an independent co-simulation engine, runs the exported
+.components.ssp and the OSP file and must give the same camera outputs as our master (same
+Jacobi scheme) to 1e-9; FMPy validates the .ssd and .ssv files against the SSP 1.0 schemas;
+validate_fmu() == []; baked FMUs
 without parameters equal the plain FMUs with the parameter sets; exact error texts; the
 committed docs/export.md equals the text generated from the model descriptions.
 """
@@ -120,16 +121,18 @@ def run_libcosim(execution: CosimExecution, commands: np.ndarray) -> np.ndarray:
 def test_export_writes_the_folder(exported) -> None:
     out = exported.folder
     assert sorted(p.name for p in out.iterdir()) == [
-        "OspSystemStructure.xml", "README.txt", "fmu", "paper-static-helix.ssp", "parameters"]
+        "OspSystemStructure.xml", "README.txt", "fmu", "paper-static-helix.components.ssp",
+        "paper-static-helix.ssp", "parameters"]
     assert sorted(p.name for p in (out / "fmu").iterdir()) == [
         "DeformableTarget.fmu", "MirrorS334.fmu", "PinholeCamera.fmu"]
     assert sorted(p.name for p in (out / "parameters").iterdir()) == [
         "left.ssv", "mirror.ssv", "right.ssv", "target.ssv"]
-    with zipfile.ZipFile(exported.ssp) as archive:
-        assert sorted(archive.namelist()) == [
-            "SystemStructure.ssd", "resources/DeformableTarget.fmu", "resources/MirrorS334.fmu",
-            "resources/PinholeCamera.fmu", "resources/left.ssv", "resources/mirror.ssv",
-            "resources/right.ssv", "resources/target.ssv"]
+    for ssp in (exported.ssp, exported.components_ssp):
+        with zipfile.ZipFile(ssp) as archive:
+            assert sorted(archive.namelist()) == [
+                "SystemStructure.ssd", "resources/DeformableTarget.fmu",
+                "resources/MirrorS334.fmu", "resources/PinholeCamera.fmu", "resources/left.ssv",
+                "resources/mirror.ssv", "resources/right.ssv", "resources/target.ssv"]
     readme = exported.readme.read_text()
     for text in ("mirror.target_a, mirror.target_b      rad", "mirror.velocity_a", "rad/s",
                  "left.spot_u", "px", "fixed step 0.005 s", "stop 0.5 s"):
@@ -143,8 +146,16 @@ def test_fmpy_reads_the_ssd_and_its_parameter_sets(exported, scene_parameters: d
     assert [e.name for e in system.elements] == list(PLANT_ORDER)
     expected = {(c.source, c.target) for c in plant_connections(64)}
     found = {(f"{c.startElement}.{c.startConnector}", f"{c.endElement}.{c.endConnector}")
-             for c in system.connections}
-    assert found == expected and len(system.connections) == 398
+             for c in system.connections if c.startElement and c.endElement}
+    assert found == expected and len(found) == 398
+    # the system's interface: the mirror commands in, what a user reads out
+    ports = {(c.startElement, c.startConnector, c.endElement, c.endConnector)
+             for c in system.connections if not (c.startElement and c.endElement)}
+    assert ports == {(None, f"mirror_{v}", "mirror", v) for v in export.MIRROR_INPUTS} | {
+        (e, v, None, f"{e}_{v}") for e, v in export.PLANT_OUTPUTS}
+    assert {c.name: c.kind for c in system.connectors} == {
+        f"{e}_{v}": k for k, ports in (("input", export.PLANT_INPUTS),
+                                       ("output", export.PLANT_OUTPUTS)) for e, v in ports}
     assert {u.name for u in ssd.units} >= {"m", "rad", "rad/s", "px"}
     for element in system.elements:
         (binding,) = element.parameterBindings
@@ -166,7 +177,9 @@ def test_libcosim_runs_the_export_like_our_master(exported, fmu_paths: dict,
                                                   scene_parameters: dict, kind: str) -> None:
     commands = mirror_commands(fmu_paths)
     ours = run_ours(fmu_paths, scene_parameters, commands)
-    execution = (CosimExecution.from_ssp_file(str(exported.ssp)) if kind == "ssp"
+    # libcosim takes component-to-component connections only: the archive without the
+    # system's connectors (test_ssp_tools checks that it refuses the other)
+    execution = (CosimExecution.from_ssp_file(str(exported.components_ssp)) if kind == "ssp"
                  else CosimExecution.from_osp_config_file(str(exported.osp)))
     theirs = run_libcosim(execution, commands)
     assert execution.status().current_time == STEPS * 5_000_000  # the SSD's/OSP's step size
