@@ -221,7 +221,9 @@ no parameter sets, so build it from a `--bake-parameters` export (`BAKED` below:
 `lasersteer export {scenario} --out BAKED --bake-parameters`); it is written beside the SSP
 (`BAKED/{scenario}.fmu`) and runs in any FMI 2.0 importer, here FMPy. From the shell:
 `fmucontainer -container {scenario}.ssp:{step} -fmu-directory BAKED` (it logs a warning for
-each of the cameras' unread outputs). The FMUs themselves pass its checker:
+each of the cameras' unread outputs). At its start the container prints three lines of its own
+(its version, `[ERROR] Solver configure....` and its scheduling mode), whatever the log level;
+they are harmless. The FMUs themselves pass its checker:
 `fmutool -input DIR/fmu/MirrorS334.fmu -check` ("No semantic error against the FMI-2
 standard").
 
@@ -240,8 +242,9 @@ _LIBCOSIM = """
 _TAIL = """
 libcosim's solver is Jacobi: every input is read from the previous communication point; the
 step size comes from the SSD's annotation (or `from_ssp_file(path, step_size_ns)`). The cosim
-command-line tool runs the folder: `cosim run DIR --output-dir=DIR/results` (it reads
-`OspSystemStructure.xml`; `cosim help run` lists the begin time and duration options).
+command-line tool (not installed here) runs the folder: `cosim run DIR
+--output-dir=DIR/results` (it reads `OspSystemStructure.xml`; `cosim help run` lists the begin
+time and duration options).
 
 ## Other tools (instructions not run here: the tools are not installed)
 

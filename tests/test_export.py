@@ -311,6 +311,24 @@ def test_import_takes_inline_parameter_values(exported, tmp_path: Path) -> None:
     assert system.parameters["right"]["fx"] == 900.0  # the rest from right.ssv
 
 
+def test_import_reads_the_system_interface(exported) -> None:
+    system = read_ssp(exported.ssp)
+    assert system.inputs == {f"mirror_{v}": [f"mirror.{v}"] for v in export.MIRROR_INPUTS}
+    assert system.outputs["left_spot_u"] == "left.spot_u"
+    assert set(system.outputs) == {f"{e}_{v}" for e, v in export.PLANT_OUTPUTS}
+    assert read_ssp(exported.components_ssp).inputs == {}
+
+
+def test_import_refuses_an_undeclared_system_connector(exported, tmp_path: Path) -> None:
+    edited = tmp_path / "undeclared.ssp"
+    _edit_archive(exported.ssp, edited, "SystemStructure.ssd", lambda text: text.replace(
+        '<ssd:Connector name="left_spot_u" kind="output">',
+        '<ssd:Connector name="left_spot_uu" kind="output">'))
+    with pytest.raises(SspError, match=r"connection left.spot_u -> \(system\).left_spot_u: "
+                                       r"the system has no output connector 'left_spot_u'"):
+        read_ssp(edited)
+
+
 def test_import_refuses_what_it_cannot_run(exported, tmp_path: Path) -> None:
     edited = tmp_path / "transformed.ssp"
     _edit_archive(exported.ssp, edited, "SystemStructure.ssd", lambda text: text.replace(

@@ -176,6 +176,7 @@ def test_fmpy_runs_the_ssp_through_its_interface(exported, fmu_paths: dict,
 def test_engines_refuse_connections_to_the_system(exported) -> None:
     """Why there are two archives: libcosim and ecos take component-to-component connections
     only (if this fails, a new version accepts the system's connectors: one archive will do)."""
+    pytest.importorskip("libcosimpy")
     from libcosimpy._internal import get_last_error_message
     from libcosimpy.CosimExecution import CosimExecution
 
