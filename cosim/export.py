@@ -164,7 +164,10 @@ class SystemSpec:
     stop_time: float                         # s
 
     def component(self, name: str) -> Component:
-        return next(c for c in self.components if c.name == name)
+        for component in self.components:
+            if component.name == name:
+                return component
+        raise KeyError(f"system {self.name!r} has no component {name!r}")
 
     def port_var(self, port: SystemPort) -> Var:
         return self.component(port.element).variable(port.connector)
