@@ -43,6 +43,18 @@ def _plant_sweep(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _check_scene(args: argparse.Namespace) -> int:
+    from cosim.scenario import load_scenario, parse_override
+    from cosim.scene_check import check_scene
+    from fmu.build import build_fmus
+
+    scenario = load_scenario(args.scenario, dict(parse_override(t) for t in args.set))
+    result = check_scene(scenario, build_fmus(args.fmu_dir))
+    print(f"{scenario.name}:")
+    print("\n".join(f"  {line}" for line in result.lines()))
+    return EXIT_OK if result.all_in_view else EXIT_ERROR
+
+
 def _list(args: argparse.Namespace) -> int:
     from cosim.runner import describe_scenarios
 
@@ -413,6 +425,21 @@ def _parser() -> argparse.ArgumentParser:
                        help="number of path markers N compiled into the FMUs (default: 64)")
     build.add_argument("--force", action="store_true", help="rebuild even if nothing changed")
     build.set_defaults(func=_build_fmus)
+
+    check = commands.add_parser(
+        "check-scene", help="check a scene's views before running it",
+        description="Step the scenario's target through its duration and report, per camera, "
+                    "how many path markers stay in the image, their pixel range, mm per px, "
+                    "how far the true cameras are from the rough calibration, and how close "
+                    "the beam comes to the plane through the pivot and both camera centres "
+                    "(where the paper's trifocal law degenerates). Exit 1 if a marker leaves "
+                    "an image.")
+    check.add_argument("scenario", help="a shipped scenario name or a TOML file")
+    check.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                       help="override a scenario value (a TOML value); repeatable")
+    check.add_argument("--fmu-dir", type=Path, default=None,
+                       help="where to build the FMUs (default: build/fmu)")
+    check.set_defaults(func=_check_scene)
 
     sweep = commands.add_parser(
         "plant-sweep", help="open-loop plant run: the mirror sweeps the beam over the target",

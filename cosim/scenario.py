@@ -77,6 +77,10 @@ SCHEMA: dict[str, dict[str, Setting]] = {
         "left_position": _vec([-0.04, 0.035, -0.02], "camera centre (m, world)"),
         "right_position": _vec([0.04, 0.035, -0.02]),
         "look_at": _vec([0.0, 0.0, 0.1], "point both cameras aim at (m, world)"),
+        "left_rotation": Setting(list, [], doc="the left camera's axes in the world as a "
+                                               "rotation vector (rad), instead of aiming it "
+                                               "at look_at; [] aims it"),
+        "right_rotation": Setting(list, [], doc="the same for the right camera"),
     },
     "controller": {},   # "name" and the named controller's declared settings (below)
     "calibration": {
@@ -287,6 +291,11 @@ def _check_relations(data: dict[str, dict[str, Any]]) -> None:
     if abs(ratio - round(ratio)) > 1e-6 * ratio:
         raise ScenarioError(f"scenario scenario.step_size must divide the frame period "
                             f"{period:g} s, got {s['step_size']:g}")
+    for side in ("left", "right"):
+        rotation = data["cameras"][f"{side}_rotation"]
+        if len(rotation) not in (0, 3):
+            raise ScenarioError(f"scenario cameras.{side}_rotation must be [] or a rotation "
+                                f"vector of 3 entries, got {len(rotation)}")
     d_inv = data["calibration"]["mirror_jacobian_inverse"]
     if not all(isinstance(r, list) and len(r) == 2 for r in d_inv):
         raise ScenarioError("scenario calibration.mirror_jacobian_inverse must be a 2x2 list")

@@ -67,7 +67,7 @@ def _camera_parameters(cameras: dict, seed: int) -> dict[str, dict]:
     k1, k2, p1, p2, k3 = cameras["distortion"]
     out = {}
     for k, side in enumerate(("left", "right")):
-        rvec, tvec = look_at(np.array(cameras[f"{side}_position"]), np.array(cameras["look_at"]))
+        rvec, tvec = _extrinsics(cameras, side)
         out[side] = camera_parameters(
             rvec, tvec, fx=cameras["focal_length"], fy=cameras["focal_length"],
             cx=cameras["cx"], cy=cameras["cy"], width=cameras["width"],
@@ -76,6 +76,16 @@ def _camera_parameters(cameras: dict, seed: int) -> dict[str, dict]:
             noise_amplitude=cameras["noise_amplitude"], noise_seed=seed * 2 + k,
             latency_frames=cameras["latency_frames"])
     return out
+
+
+def _extrinsics(cameras: dict, side: str) -> tuple[np.ndarray, np.ndarray]:
+    """(rvec, tvec) of a camera: from its explicit rotation (its axes in the world), or aimed
+    at ``look_at``."""
+    position = np.array(cameras[f"{side}_position"], float)
+    if not cameras[f"{side}_rotation"]:
+        return look_at(position, np.array(cameras["look_at"]))
+    world_to_camera = cv2.Rodrigues(np.array(cameras[f"{side}_rotation"], float))[0].T
+    return cv2.Rodrigues(world_to_camera)[0].ravel(), -world_to_camera @ position
 
 
 class _MirrorProbe:
