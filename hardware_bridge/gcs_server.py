@@ -9,24 +9,37 @@ ending at LF. Answers are lines joined with ``" \\n"`` and closed by ``"\\n"``.
 
 Robustness: text is decoded as cp1252 with replacement; a line longer than ``max_line``
 characters is dropped and reported as GCS error 3 (command too long); an exception in a session is
-logged and reported as error 1, never propagated; a client that disconnects or stops reading only
-ends its own connection.
+logged and reported as error 555 (unknown controller error), never propagated, and a query
+(its first word ends with ``?``, or one of the single-byte queries ``#4``..``#9``) still gets an
+answer line; a client that disconnects or stops reading only ends its own connection.
+
+Connection slots: at most ``max_connections`` clients are served at once. A client that arrives
+when all slots are taken waits in the listen backlog (pipython's ``PISocket`` must never see a
+closed socket at connect: its ``flush`` loops forever on one); if one of the served clients has
+sent no command for ``idle_eviction`` seconds meanwhile, the longest idle one is closed to make
+room. A connection is never closed for idleness alone, so a pipython session that pauses keeps its
+socket unless a new client needs the slot.
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
+import select
 import socket
 import threading
+import time
 from collections.abc import Callable, Sequence
 from typing import Protocol
 
-__all__ = ["CommandFramer", "GCSServer", "GCSSession", "format_answer",
-           "ERROR_COMMAND_TOO_LONG", "ERROR_PARAMETER_SYNTAX"]
+__all__ = ["CommandFramer", "GCSServer", "GCSSession", "format_answer", "is_query",
+           "BYTE_QUERIES", "ERROR_COMMAND_TOO_LONG", "ERROR_PARAMETER_SYNTAX",
+           "ERROR_UNKNOWN"]
 
 ERROR_PARAMETER_SYNTAX = 1
 ERROR_COMMAND_TOO_LONG = 3
+ERROR_UNKNOWN = 555  # "unknown controller error": a fault of the device side, logged
+BYTE_QUERIES = "\x04\x05\x06\x07\x08\x09"  # #4..#9 answer; #24 (0x18) and others do not
 ENCODING = "cp1252"  # pipython's PI_CONTROLLER_CODEPAGE
 _log = logging.getLogger(__name__)
 
@@ -39,6 +52,15 @@ class GCSSession(Protocol):
 
     def report_error(self, code: int) -> None:
         """Set the GCS error code (read by the next ``ERR?``)."""
+
+
+def is_query(command: str) -> bool:
+    """True if ``command`` expects an answer: its first word ends with ``?`` (``DRR? 1 1 1``), or
+    it is a single-byte query (``#5`` = 0x05 ...)."""
+    if len(command) == 1 and command < " ":
+        return command in BYTE_QUERIES
+    words = command.split(maxsplit=1)
+    return bool(words) and words[0].endswith("?")
 
 
 def format_answer(lines: Sequence[str]) -> str:
@@ -116,7 +138,11 @@ class GCSServer:
     max_line : int
         Longest accepted command line, characters.
     max_connections : int
-        Concurrent connections; further clients wait in the listen backlog until one ends.
+        Concurrent connections; further clients wait in the listen backlog until one ends or
+        is evicted for idleness.
+    idle_eviction : float
+        Seconds without a command after which a served client may be closed, and only when a
+        new client is waiting for its slot.
     send_timeout : float
         Seconds a client may stall reading an answer before its connection is dropped.
     poll_interval : float
@@ -125,15 +151,21 @@ class GCSServer:
 
     def __init__(self, session_factory: Callable[[], GCSSession], host: str = "127.0.0.1",
                  port: int = 0, *, max_line: int = 65536, max_connections: int = 8,
-                 send_timeout: float = 10.0, poll_interval: float = 0.2):
+                 idle_eviction: float = 2.0, send_timeout: float = 10.0,
+                 poll_interval: float = 0.2):
+        if max_connections < 1 or not idle_eviction > 0:
+            raise ValueError(f"max_connections must be >= 1 and idle_eviction > 0 s, got "
+                             f"{max_connections} and {idle_eviction}")
         self.session_factory = session_factory
         self.host, self.port = host, port
         self.max_line, self.max_connections = max_line, max_connections
+        self.idle_eviction = idle_eviction
         self.send_timeout, self.poll_interval = send_timeout, poll_interval
+        self.evicted = 0  # connections closed to make room for a waiting client
         self._listener: socket.socket | None = None
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
-        self._connections: set[socket.socket] = set()
+        self._connections: dict[socket.socket, float] = {}  # -> time of the last command
         self._guard = threading.Lock()
 
     @property
@@ -179,7 +211,7 @@ class GCSServer:
         with self._guard:
             connections = list(self._connections)
         for conn in connections:
-            _shutdown(conn)
+            _shutdown(conn, close=False)  # each connection's thread closes its socket
         if self._listener is not None:
             self._listener.close()
         for thread in list(self._threads):
@@ -207,7 +239,8 @@ class GCSServer:
         while not self._stop.is_set():
             with self._guard:
                 full = len(self._connections) >= self.max_connections
-            if full:  # leave new clients in the listen backlog until a connection ends
+            if full and not (self._client_waiting(listener) and self._evict_idle()):
+                # leave new clients in the listen backlog until a connection ends
                 self._stop.wait(self.poll_interval)
                 continue
             try:
@@ -217,8 +250,36 @@ class GCSServer:
             except OSError:
                 break
             with self._guard:
-                self._connections.add(conn)
+                self._connections[conn] = time.monotonic()
             self._spawn(self._serve_connection, "gcs-connection", conn)
+
+    def _client_waiting(self, listener: socket.socket) -> bool:
+        """A client waits in the listen backlog (the listener is readable)."""
+        try:
+            readable, _, _ = select.select([listener], [], [], self.poll_interval)
+        except (OSError, ValueError):  # closed by stop()
+            return False
+        return bool(readable)
+
+    def _evict_idle(self) -> bool:
+        """Close the longest idle connection if it sent no command for ``idle_eviction`` s."""
+        with self._guard:
+            if not self._connections:
+                return True
+            conn, last = min(self._connections.items(), key=lambda item: item[1])
+            if time.monotonic() - last < self.idle_eviction:
+                return False
+            del self._connections[conn]
+            self.evicted += 1
+        _log.info("GCS connection idle for %.1f s closed for a waiting client",
+                  time.monotonic() - last)
+        _shutdown(conn, close=False)  # its own thread closes it (no fd reuse under its feet)
+        return True
+
+    def _touch(self, conn: socket.socket) -> None:
+        with self._guard:
+            if conn in self._connections:
+                self._connections[conn] = time.monotonic()
 
     def _serve_connection(self, conn: socket.socket) -> None:
         try:
@@ -231,7 +292,7 @@ class GCSServer:
             _log.exception("GCS connection failed")
         finally:
             with self._guard:
-                self._connections.discard(conn)
+                self._connections.pop(conn, None)
             _shutdown(conn)
 
     def _converse(self, conn: socket.socket, session: GCSSession, framer: CommandFramer) -> None:
@@ -242,7 +303,10 @@ class GCSServer:
                 continue
             if not data:
                 return
-            for item in framer.feed(data.decode(ENCODING, errors="replace")):
+            items = framer.feed(data.decode(ENCODING, errors="replace"))
+            if items:
+                self._touch(conn)
+            for item in items:
                 answer = self._run(session, item)
                 if answer is not None:
                     self._send(conn, format_answer(answer))
@@ -256,8 +320,8 @@ class GCSServer:
             return session.execute(item)
         except Exception:  # noqa: BLE001 - report, answer a query, keep serving
             _log.exception("GCS command %r failed", item[:80])
-            session.report_error(ERROR_PARAMETER_SYNTAX)
-            return [""] if item.strip().endswith("?") else None
+            session.report_error(ERROR_UNKNOWN)
+            return [""] if is_query(item) else None
 
     def _send(self, conn: socket.socket, text: str) -> None:
         conn.settimeout(self.send_timeout)
@@ -267,7 +331,9 @@ class GCSServer:
             conn.settimeout(self.poll_interval)
 
 
-def _shutdown(conn: socket.socket) -> None:
+def _shutdown(conn: socket.socket, close: bool = True) -> None:
+    """Shut a connection down (wakes its thread's recv); close it too from its own thread."""
     with contextlib.suppress(OSError):
         conn.shutdown(socket.SHUT_RDWR)
-    conn.close()
+    if close:
+        conn.close()

@@ -1,39 +1,47 @@
 """The real S-334 on an E-727, as a plant block with the MirrorS334 FMU's variables.
 
-Every GCS exchange goes through pipython (``GCSDevice``, with PI's native library for USB /
-RS-232 where it is installed, or TCP through pipython's socket gateway) and, with pipython's
-``errcheck``, is followed by ``ERR?``. The block is paced in wall-clock time: ``do_step(t, h)``
-returns when the wall clock reaches ``t + h`` from the start, sending MOV/VEL when the command
-changed and reading POS?. Targets are clamped to the travel read from TMN?/TMX?, less a safety
-margin; on any error, Ctrl-C or a stalled loop (watchdog) the mirror is stopped (#24) or held.
-The beam outputs come from an ideal copy of the MirrorS334 FMU (optics only) fed with the
-measured tilts, so the optics are the FMU's.
+Every GCS exchange goes through one ``hardware_bridge.session.DeviceSession`` (pipython's
+``GCSDevice``: TCP through a guarded socket gateway, or PI's native library for USB / RS-232
+where it is installed). A session starts from whatever state an earlier one left (error read
+and cleared, servo on, ``VEL`` and the start position set explicitly) and says what it found.
+The block is paced in wall-clock time: ``do_step(t, h)`` returns when the wall clock reaches
+``t + h`` from the start, sending MOV/VEL when the command changed, reading POS? and one ERR?.
+Targets are clamped to the travel read from TMN?/TMX?, less a safety margin, so the mirror is
+never commanded outside its travel. On any error, Ctrl-C or a stalled loop (watchdog) the mirror
+is stopped (``#24``, never waiting on a stalled query) and the error says whether the stop was
+confirmed; errors are typed (``LinkLost``, ``DeviceError``, ``LoopStalled``, all
+``BridgeError``). The beam outputs come from an ideal copy of the MirrorS334 FMU (optics only)
+fed with the measured tilts, so the optics are the FMU's.
 """
 
 from __future__ import annotations
 
-import contextlib
 import gc
 import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from fmu.loading import FmuBlock
+from hardware_bridge.errors import BridgeError, DeviceError, LinkLost, LoopStalled
+from hardware_bridge.session import (
+    DeviceSession,
+    StopReport,
+    connect,
+    connect_tcp,
+    release_device,
+)
 
-__all__ = ["BridgeError", "BridgeSettings", "S334Bridge", "connect", "connect_tcp",
-           "release_device"]
+__all__ = ["BridgeError", "BridgeSettings", "DeviceError", "LinkLost", "LoopStalled",
+           "LoopTiming", "S334Bridge", "connect", "connect_tcp", "release_device", "unit_name"]
 
 OUTPUTS = ("angle_a", "angle_b", "beam_origin_x", "beam_origin_y", "beam_origin_z",
            "beam_dir_x", "beam_dir_y", "beam_dir_z", "on_target", "saturated")
 INPUTS = ("target_a", "target_b", "velocity_a", "velocity_b")
-
-
-class BridgeError(RuntimeError):
-    """The device refused, failed or went silent; the mirror has been stopped."""
 
 
 @dataclass(frozen=True)
@@ -42,7 +50,10 @@ class BridgeSettings:
 
     ``unit_scale``: radians per device unit (tip/tilt stages report urad: 1e-6).
     ``safety_margin``: fraction of the travel kept free at each end.
-    ``watchdog``: seconds without a step after which the mirror is stopped.
+    ``watchdog``: seconds without a step (after its deadline) after which the mirror is stopped.
+    ``settle_timeout``: seconds the mirror has to reach its start position.
+    ``start_velocity``: VEL (rad/s) set when a session starts, for the move to the start.
+    ``answer_timeout``: seconds without an answer after which the link counts as lost.
     """
 
     axes: tuple[str, str] = ("1", "2")
@@ -50,86 +61,43 @@ class BridgeSettings:
     safety_margin: float = 0.02
     watchdog: float = 0.5
     settle_timeout: float = 5.0
+    start_velocity: float = 0.5            # rad/s: the whole S-334 travel in about 0.1 s
+    answer_timeout: float = 1.0            # s (pipython's own default: 7 s)
     on_target_tolerance: float = 2e-6      # rad, for the on_target output
-    max_velocity: float = 10.0             # rad/s, sent when the command asks for no limit
+    max_velocity: float = 10.0             # rad/s, sent when the command asks for no limit,
+                                           # and the highest VEL ever sent
     velocity_headroom: float = 1.25        # VEL above the commanded rate: after the PC was late
                                            # the mirror still reaches its target in the period
     optics: dict = field(default_factory=dict)  # MirrorS334 optics parameters (pose, laser)
 
 
-def connect_tcp(host: str, port: int) -> object:
-    """A pipython GCSDevice over TCP (pipython's socket gateway, no native library)."""
-    from pipython import GCSDevice
-    from pipython.pidevice.interfaces.pigateway import PIGateway
-    from pipython.pidevice.interfaces.pisocket import PISocket
-
-    # pipython tells every device ever made in this process about each new connection (a
-    # class-level list); a device that was dropped without release_device() then fails on
-    # its closed socket inside our connect. Keep them out of this connection's notice.
-    others = list(PIGateway._connection_status_changed_callbacks)
-    PIGateway._connection_status_changed_callbacks.clear()
-    try:
-        gateway = PISocket(host=host, port=port)
-    finally:
-        PIGateway._connection_status_changed_callbacks[:0] = others
-    return GCSDevice(gateway=gateway)
-
-
-def connect(address: str) -> object:
-    """A connected pipython GCSDevice from an address string.
-
-    ``HOST:PORT``: TCP through pipython's socket gateway (no native library needed);
-    ``usb:SERIAL``: USB, and ``rs232:PORT:BAUD``: RS-232, both through PI's native GCS library
-    where it is installed (pipython's ``GCSDevice("E-727")``).
-    """
-    from pipython import GCSDevice
-
-    kind, _, rest = address.partition(":")
-    if kind == "usb" and rest:
-        device = GCSDevice("E-727")
-        device.ConnectUSB(serialnum=rest)
-        return device
-    if kind == "rs232" and rest.count(":") >= 1:
-        port, _, baud = rest.rpartition(":")
-        device = GCSDevice("E-727")
-        device.ConnectRS232(comport=port, baudrate=int(baud))
-        return device
-    host, _, port = address.rpartition(":")
-    if not host or not port.isdigit():
-        raise ValueError(f"address must be HOST:PORT, usb:SERIAL or rs232:PORT:BAUD, "
-                         f"got {address!r}")
-    return connect_tcp(host, int(port))
-
-
-def release_device(device: object) -> None:
-    """Close a pipython GCSDevice for good.
-
-    pipython keeps every device's connection callback in a class-level list, so a device that
-    is merely dropped is still called when the next connection opens, on its closed socket.
-    Unregister it, close the socket once, and make the device's own later close harmless.
-    """
-    from pipython.pidevice.interfaces.pigateway import PIGateway
-
-    PIGateway.unregister_connection_status_changed_callback(device.connection_status_changed)
-    gateway = device.gcsdevice.messages.interface
-    with contextlib.suppress(OSError):
-        gateway.close()
-    gateway.close = lambda: None
+def unit_name(unit_scale: float) -> str:
+    """``urad`` for 1e-6, ``mrad`` for 1e-3, else ``units``."""
+    return {1e-6: "urad", 1e-3: "mrad", 1.0: "rad"}.get(unit_scale, "units")
 
 
 @dataclass
 class LoopTiming:
-    """Wall-clock pacing of the loop: periods between steps and deadline misses."""
+    """Wall-clock pacing of the loop: periods between steps (s), how late each step arrived at
+    its deadline (s, 0 if in time) and the deadline misses."""
 
     periods: list[float] = field(default_factory=list)
+    lateness: list[float] = field(default_factory=list)
     misses: int = 0
 
     def summary(self, nominal: float) -> dict[str, float]:
+        """Mean period, RMS and largest jitter against ``nominal`` (s), misses and steps."""
         p = np.array(self.periods) if self.periods else np.array([np.nan])
         return {"period_mean_s": float(np.mean(p)), "period_nominal_s": nominal,
                 "jitter_rms_s": float(np.sqrt(np.mean((p - nominal) ** 2))),
                 "jitter_max_s": float(np.max(np.abs(p - nominal))),
                 "deadline_misses": self.misses, "steps": len(self.periods)}
+
+    def trace(self) -> dict[str, np.ndarray]:
+        """Per step: ``period_s`` and ``late_s`` (the first step has no period)."""
+        return {"period_s": np.array(self.periods, float),
+                "late_s": np.array(self.lateness[-len(self.periods):] if self.periods else [],
+                                   float)}
 
 
 class S334Bridge:
@@ -138,42 +106,52 @@ class S334Bridge:
     Parameters
     ----------
     device_factory : callable
-        Returns a connected pipython GCSDevice (e.g. ``lambda: connect_tcp(host, port)``).
+        Returns a connected pipython GCSDevice (e.g. ``lambda: connect("HOST:PORT")``).
     optics_fmu : Path
         The MirrorS334 FMU, used (ideal) for the reflection optics.
     settings : BridgeSettings
     instance_name : str
+    log : callable, optional
+        Receives one-line reports: what the session found and set, watchdog stops.
     """
 
-    def __init__(self, device_factory: Callable[[], object], optics_fmu: Path,
-                 settings: BridgeSettings | None = None, instance_name: str = "mirror"):
+    def __init__(self, device_factory: Callable[[], Any], optics_fmu: Path,
+                 settings: BridgeSettings | None = None, instance_name: str = "mirror",
+                 log: Callable[[str], None] | None = None):
         self.instance_name = instance_name
         self.settings = settings or BridgeSettings()
         self._factory = device_factory
+        self._log = log or (lambda line: None)
         self._optics = FmuBlock(optics_fmu, "optics", {**self.settings.optics, "ideal": True,
                                                       "travel_limit": 1.5, "resolution": 0.0})
-        self.device: object | None = None
+        self.session: DeviceSession | None = None
         self.values = {name: 0.0 for name in (*INPUTS, *OUTPUTS)}
         self.limits = np.array([[-np.inf, np.inf], [-np.inf, np.inf]])
         self.timing = LoopTiming()
         self.identity = ""
         self._sent: tuple | None = None
         self._start = 0.0
-        self._last_step = time.monotonic()
-        self._lock = threading.Lock()
+        self._time = 0.0  # s, simulated time of the current step
+        self._last_step = self._deadline = time.monotonic()
         self._watchdog: threading.Thread | None = None
         self._closing = threading.Event()
         self._stepped = False
         self._initializing = False
         self.stop_reason: str | None = None
+        self.stop_report: StopReport | None = None
+
+    @property
+    def device(self) -> Any:
+        """The pipython GCSDevice of the session (None when not connected)."""
+        return None if self.session is None else self.session.device
 
     # ---- life cycle (the master's Block protocol) ----
 
     def enter_initialization(self, start_time: float, stop_time: float | None) -> None:
         self._optics.enter_initialization(start_time, stop_time)
         self._optics.exit_initialization()
-        self._guard(self._connect)
-        self._guard(self._move_to_start)
+        self._guard("connect", self._connect)
+        self._guard("move to the start position", self._move_to_start)
         self._initializing = True
 
     def exit_initialization(self) -> None:
@@ -183,21 +161,23 @@ class S334Bridge:
         gc.collect()
         gc.freeze()
         self._start = time.monotonic()
-        self._last_step = self._start
-        self._watchdog = threading.Thread(target=self._watch, daemon=True)
+        self._last_step = self._deadline = self._start
+        self._watchdog = threading.Thread(target=self._watch, daemon=True,
+                                          name=f"{self.instance_name}-watchdog")
         self._watchdog.start()
 
     def do_step(self, t: float, h: float) -> None:
         """Command, wait for the wall clock to reach t + h, then read the tilts."""
-        self._guard(self._step, t, h)
+        self._time = t
+        self._guard(f"step at t = {t:.3f} s", self._step, t, h)
 
     def close(self) -> None:
+        """Stop the mirror (unless a stop was confirmed already) and end the session."""
         self._closing.set()
         gc.unfreeze()
-        if self.device is not None:
-            self.safe_stop("closed")
-            release_device(self.device)
-            self.device = None
+        if self.session is not None:
+            self.stop_report = self.session.close("run ended") or self.stop_report
+            self.session = None
         self._optics.close()
 
     # ---- values ----
@@ -209,7 +189,7 @@ class S334Bridge:
         self.values.update({k: float(v) for k, v in values.items()})
         if self._initializing and {"target_a", "target_b"} & set(values):
             # as an FMU in initialization mode: the outputs follow the initial values
-            self._guard(self._move_to_start)
+            self._guard("move to the start position", self._move_to_start)
 
     def writer(self, names: Sequence[str]) -> Callable[[Sequence[float]], None]:
         names = list(names)
@@ -226,70 +206,82 @@ class S334Bridge:
     # ---- device exchanges ----
 
     def _connect(self) -> None:
-        self.device = self._factory()
-        self.identity = self.device.qIDN().strip()
-        axes = list(self.settings.axes)
-        low, high = self.device.qTMN(axes), self.device.qTMX(axes)
-        scale, margin = self.settings.unit_scale, self.settings.safety_margin
-        for k, axis in enumerate(axes):
-            lo, hi = float(low[axis]) * scale, float(high[axis]) * scale
+        scale = self.settings.unit_scale
+        self.session = DeviceSession.open(
+            self._factory, self.settings.axes, velocity=self.settings.start_velocity / scale,
+            answer_timeout=self.settings.answer_timeout, unit=unit_name(scale),
+            log=lambda line: self._log(f"{self.instance_name}: {line}"))
+        self.identity = self.session.identity
+        travel = self.session.travel()
+        margin = self.settings.safety_margin
+        for k, axis in enumerate(self.settings.axes):
+            lo, hi = (value * scale for value in travel[axis])
             span = hi - lo
             self.limits[k] = (lo + margin * span, hi - margin * span)
-        self.device.SVO(axes, [True, True])
-        self.device.errcheck = False  # checked once per step, see _check_errors
+        self.session.device.errcheck = False  # checked once per step, see _step
 
     def _move_to_start(self) -> None:
-        axes = list(self.settings.axes)
+        axes, scale = list(self.settings.axes), self.settings.unit_scale
+        session, device = self.session, self.session.device
         targets = self._clamped()
-        self.device.MOV(axes, list(targets / self.settings.unit_scale))
-        self._check_errors()
+        session.call("MOV", device.MOV, axes, list(targets / scale))
+        session.check_errors("ERR? after MOV to the start position")
         deadline = time.monotonic() + self.settings.settle_timeout
-        while not all(self.device.qONT(axes).values()):
+        while not all(session.call("ONT?", device.qONT, axes).values()):
             if time.monotonic() > deadline:
-                raise BridgeError(f"the mirror did not reach its start position within "
-                                  f"{self.settings.settle_timeout:g} s")
+                position = session.call("POS?", device.qPOS, axes)
+                raise BridgeError(
+                    f"the mirror did not reach its start position within "
+                    f"{self.settings.settle_timeout:g} s: target "
+                    f"{', '.join(f'{a} {q / scale:g}' for a, q in zip(axes, targets, strict=True))}"
+                    f", POS? {', '.join(f'{a} {float(v):g}' for a, v in position.items())} "
+                    f"{unit_name(scale)}")
             time.sleep(0.01)
         self._read()
 
     def _clamped(self) -> np.ndarray:
+        """The commanded tilts (rad) clamped into the limits; BridgeError if not finite."""
         targets = np.array([self.values["target_a"], self.values["target_b"]])
+        for name, value in zip(("target_a", "target_b"), targets, strict=True):
+            if not np.isfinite(value):
+                raise BridgeError(f"{name} must be a finite tilt (rad), got {value}")
         clamped = np.clip(targets, self.limits[:, 0], self.limits[:, 1])
         self.values["saturated"] = float(np.any(clamped != targets))
         return clamped
 
+    def _velocity(self, rate: float) -> float:
+        """VEL (rad/s) for a commanded rate: with headroom, at most ``max_velocity``; a rate
+        <= 0 (the FMU's "no limit") or NaN gets ``max_velocity``."""
+        limit = self.settings.max_velocity
+        return min(abs(rate) * self.settings.velocity_headroom, limit) if rate > 0 else limit
+
     def _step(self, t: float, h: float) -> None:
         axes, scale = list(self.settings.axes), self.settings.unit_scale
         command = (tuple(self._clamped()), self.values["velocity_a"], self.values["velocity_b"])
-        with self._lock:
-            if command != self._sent:
-                # VEL <= 0 means "no limit" for the FMU: the device's fastest slew here
-                velocities = [(abs(v) * self.settings.velocity_headroom if v > 0
-                               else self.settings.max_velocity) / scale for v in command[1:]]
-                self.device.VEL(axes, velocities)
-                self.device.MOV(axes, [q / scale for q in command[0]])
-                self._sent = command
+        if command != self._sent:
+            velocities = [self._velocity(v) / scale for v in command[1:]]
+            targets = [q / scale for q in command[0]]
+            self.session.call("VEL/MOV", self._send_motion, axes, velocities, targets)
+            self._sent = command
         self._pace(t + h)
         self._read()
-        self._check_errors()
+        self.session.check_errors()  # one ERR? per step covers the step's commands
 
-    def _check_errors(self) -> None:
-        """One ERR? per step covers the step's commands (pipython's per-command check is
-        off in the loop: it would double the round trips)."""
-        from pipython import GCSError
-
-        with self._lock:
-            code = int(self.device.qERR())
-        if code:
-            raise GCSError(code)
+    def _send_motion(self, axes: list[str], velocities: list[float],
+                     targets: list[float]) -> None:
+        self.session.device.VEL(axes, velocities)
+        self.session.device.MOV(axes, targets)
 
     def _pace(self, until: float) -> None:
         """Sleep until ``until`` (s after the start); a step that arrives late is a miss."""
-        now = time.monotonic()
-        wait = self._start + until - now
+        deadline = self._start + until
+        self._deadline = deadline
+        wait = deadline - time.monotonic()
         if wait > 0:
             time.sleep(wait)
         else:
             self.timing.misses += 1
+        self.timing.lateness.append(max(-wait, 0.0))
         end = time.monotonic()
         if self._stepped:
             self.timing.periods.append(end - self._last_step)
@@ -298,8 +290,7 @@ class S334Bridge:
 
     def _read(self) -> None:
         axes, scale = list(self.settings.axes), self.settings.unit_scale
-        with self._lock:
-            position = self.device.qPOS(axes)
+        position = self.session.call("POS?", self.session.device.qPOS, axes)
         a, b = (float(position[axis]) * scale for axis in axes)
         self.values["angle_a"], self.values["angle_b"] = a, b
         self.values["on_target"] = float(
@@ -313,34 +304,41 @@ class S334Bridge:
 
     # ---- safety ----
 
-    def _guard(self, action: Callable, *args: object) -> None:
-        """Run a device action; on any failure stop the mirror, then raise BridgeError."""
+    def _guard(self, what: str, action: Callable, *args: object) -> None:
+        """Run a device action; on any failure stop the mirror, then raise a BridgeError of
+        the same kind saying what happened and what the stop achieved."""
         try:
             action(*args)
-        except BaseException as error:  # includes KeyboardInterrupt and lost connections
-            self.safe_stop(f"{type(error).__name__}: {error}")
-            if isinstance(error, KeyboardInterrupt):
-                raise
-            raise BridgeError(f"{self.instance_name}: stopped the mirror after "
-                              f"{type(error).__name__}: {error}") from error
+        except KeyboardInterrupt:
+            self.safe_stop("Ctrl-C")
+            raise
+        except BridgeError as error:
+            report = self.safe_stop(f"{what}: {error}", type(error))
+            raise error.reworded(self._message(what, str(error), report)) from error
+        except Exception as error:  # noqa: BLE001 - e.g. the optics FMU; the mirror stops too
+            report = self.safe_stop(f"{what}: {type(error).__name__}: {error}")
+            raise BridgeError(self._message(what, f"{type(error).__name__}: {error}",
+                                            report)) from error
 
-    def safe_stop(self, reason: str) -> None:
-        """Stop all axes (#24); if that fails, hold at the current position."""
+    def _message(self, what: str, error: str, report: StopReport | None) -> str:
+        stop = "" if report is None else f"; {report}"
+        return f"{self.instance_name}: {what}: {error}{stop}"
+
+    def safe_stop(self, reason: str,
+                  kind: type[BridgeError] = BridgeError) -> StopReport | None:
+        """Stop all axes (#24) without waiting on a stalled query; the report says whether the
+        controller confirmed it (None: no session, nothing to stop)."""
         self.stop_reason = self.stop_reason or reason
-        if self.device is None:
-            return
-        with self._lock:
-            try:
-                self.device.StopAll(noraise=True)
-            except Exception:  # noqa: BLE001
-                try:
-                    axes = list(self.settings.axes)
-                    self.device.MOV(axes, list(self.device.qPOS(axes).values()))
-                except Exception:  # noqa: BLE001 - nothing more can be done over this link
-                    pass
+        if self.session is None:
+            return None
+        self.stop_report = self.session.stop(reason, kind)
+        return self.stop_report
 
     def _watch(self) -> None:
-        while not self._closing.wait(self.settings.watchdog / 4):
-            if time.monotonic() - self._last_step > self.settings.watchdog:
-                self.safe_stop(f"watchdog: no step for {self.settings.watchdog:g} s")
+        limit = self.settings.watchdog
+        while not self._closing.wait(limit / 4):
+            if time.monotonic() - max(self._last_step, self._deadline) > limit:
+                reason = f"watchdog: no step for {limit:g} s after t = {self._time:.3f} s"
+                report = self.safe_stop(reason, LoopStalled)
+                self._log(f"{self.instance_name}: {reason}; {report}")
                 return

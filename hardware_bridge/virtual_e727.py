@@ -34,7 +34,9 @@ Example
 
 from __future__ import annotations
 
+import logging
 import math
+import re
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -43,16 +45,19 @@ from pathlib import Path
 
 import numpy as np
 
-from hardware_bridge.gcs_server import GCSServer
+from hardware_bridge.gcs_server import ERROR_UNKNOWN, GCSServer, is_query
 
 __all__ = ["GCSCommandError", "VirtualE727", "VirtualE727Server", "E727Session", "sin_p_segment",
            "SERVO_CYCLE", "RECORD_SAMPLES", "RECORD_TABLES", "WAVE_TABLES"]
 
+_log = logging.getLogger(__name__)
 SERVO_CYCLE = 5e-5  # s, E-727 servo update time (parameter 0x0E000200)
 RECORD_SAMPLES = 262144  # data recorder memory, shared by the configured record tables
 RECORD_TABLES = 8
 WAVE_TABLES = 8
 WAVE_POINTS = 262144  # wave table memory, shared by the wave tables
+MAX_RATE = 65535  # WTR / RTR: servo cycles per wave point / per record sample
+MAX_VELOCITY = 1000.0  # rad/s, the highest VEL accepted (in device units: / unit)
 IDLE_BATCH = 200  # servo cycles per FMU step while nothing needs servo-rate samples
 PARAM_SERVO_TIME, PARAM_RANGE_MIN, PARAM_RANGE_MAX, PARAM_UNIT = (
     0x0E000200, 0x07000000, 0x07000001, 0x07000601)
@@ -220,6 +225,8 @@ class VirtualE727:
             raise ValueError(f"unit and servo_cycle must be > 0, got {unit} and {servo_cycle}")
         self.unit, self.unit_name = unit, unit_name
         self.servo_cycle, self.clock = servo_cycle, clock
+        self.max_velocity = MAX_VELOCITY / unit  # device units/s
+        self.faults = 0  # simulation steps that raised (logged; the motion was held)
         self.lock = threading.RLock()
         self._block = self._load_fmu(fmu_path, parameters)
         limit, tolerance = self._block.get(["travel_limit", "on_target_tolerance"])
@@ -285,12 +292,36 @@ class VirtualE727:
 
     def _run(self, tick: float) -> None:
         while not self._stop.is_set():
-            with self.lock:
-                behind = self.advance(max_cycles=400)
+            behind = self.advance_safely(max_cycles=400)
             if behind:
                 time.sleep(0)  # let a waiting command take the lock
             else:
                 self._stop.wait(tick)
+
+    def advance_safely(self, max_cycles: int | None = None) -> bool:
+        """``advance`` that never raises: a failing step is logged, counted in ``faults`` and
+        ends every wave generator and recording, holding the mirror where it is (as the E-727
+        stops on an internal error); True if still behind the wall clock."""
+        with self.lock:
+            try:
+                return self.advance(max_cycles)
+            except Exception:  # noqa: BLE001 - the device loop must survive any command
+                self._fault()
+                return False
+
+    def _fault(self) -> None:
+        self.faults += 1
+        if self.faults <= 3:  # the first few with their traceback, then counted only
+            _log.exception("virtual E-727: simulation step failed at t = %.6f s (fault %d); "
+                           "wave generators and recorder stopped, mirror held",
+                           self.time, self.faults)
+        self.recorder.active = False
+        try:
+            self.hold()
+        except Exception:  # noqa: BLE001 - the FMU itself failed: keep serving commands
+            for generator in self.generators:
+                generator.mode = 0
+            _log.debug("virtual E-727: hold after a fault failed", exc_info=True)
 
     # ---- simulation ----
 
@@ -375,7 +406,9 @@ class VirtualE727:
         """Stop: wave generators off, targets at the current (clamped) positions."""
         for generator in self.generators:
             generator.mode = 0
-        self.target = [self.clamp(p) for p in self.positions()]
+        position = [p if math.isfinite(p) else t
+                    for p, t in zip(self.positions(), self.target, strict=True)]
+        self.target = [self.clamp(p) for p in position]
         self._apply_inputs()
 
     def clamp(self, value: float) -> float:
@@ -397,6 +430,7 @@ class E727Session:
     def __init__(self, device: VirtualE727):
         self.device = device
         self.error = 0
+        self._faults_seen = device.faults
         self._last_positions: list[float] | None = None
         self._commands: dict[str, Callable[[list[str]], list[str] | None]] = {
             name: getattr(self, "_" + attr) for name, attr in _COMMANDS.items()}
@@ -405,32 +439,48 @@ class E727Session:
         self.error = code
 
     def execute(self, command: str) -> list[str] | None:
-        """Run one command line (or control character); answer lines, or None."""
+        """Run one command line (or control character); answer lines, or None.
+
+        Never raises: a GCS error sets the error register, anything else is logged and sets
+        error 555; a query (``is_query``: ``DRR? 1 1 1`` as well as ``ERR?`` or ``#5``) that
+        fails answers an empty line, so that the client reads its error with ``ERR?``.
+        """
         name, args = _split(command)
         if not name:
             return None  # an empty line
-        is_query = name.endswith("?") or name in _BYTE_QUERIES
-        handler = self._commands.get(name)
         device = self.device
         with device.lock:
-            device.advance()
+            device.advance_safely()
             try:
-                if device.closed:
-                    raise GCSCommandError(2, "the virtual E-727 is shut down")
-                if handler is None:
-                    raise GCSCommandError(2, f"unknown command {name[:40]!r}")
-                answer = handler(args)
+                answer = self._dispatch(name, args)
             except GCSCommandError as error:
                 self.error = error.code
-                answer = [""] if is_query else None
+                answer = [""] if is_query(command) else None
+            except Exception:  # noqa: BLE001 - a device bug must not end the session
+                _log.exception("virtual E-727: %r failed", command[:80])
+                self.error = ERROR_UNKNOWN
+                answer = [""] if is_query(command) else None
             if name not in ("DRT", "ERR?"):
                 device.trigger("command")
         return answer
+
+    def _dispatch(self, name: str, args: list[str]) -> list[str] | None:
+        handler = self._commands.get(name)
+        if name in ("STP", "\x18"):
+            return handler(args)  # a stop always works, even on a shut-down device
+        if self.device.closed:
+            raise GCSCommandError(2, "the virtual E-727 is shut down")
+        if handler is None:
+            raise GCSCommandError(2, f"unknown command {name[:40]!r}")
+        return handler(args)
 
     # ---- identification and help ----
 
     def _err(self, args: list[str]) -> list[str]:
         code, self.error = self.error, 0
+        if not code and self._faults_seen != self.device.faults:
+            code = ERROR_UNKNOWN  # the simulation faulted since this client last asked
+        self._faults_seen = self.device.faults
         return [str(code)]
 
     def _csv(self, args: list[str]) -> list[str]:
@@ -472,7 +522,7 @@ class E727Session:
         lines = []
         for item, text in pairs:
             self._item(item)
-            param = _integer(text)
+            param = _integer(text, "SPA? parameter id", 0, 0xFFFFFFFF)
             if param not in values:
                 raise GCSCommandError(54, f"unknown parameter {text[:40]!r}")
             lines.append(f"{item} 0x{param:08X}={values[param]}")
@@ -483,7 +533,7 @@ class E727Session:
             raise GCSCommandError(1, "SPA {<item> <parameter> <value>}")
         for k in range(0, len(args), 3):
             self._item(args[k])
-            if _integer(args[k + 1]) not in PARAMETERS:
+            if _integer(args[k + 1], "SPA parameter id", 0, 0xFFFFFFFF) not in PARAMETERS:
                 raise GCSCommandError(54, f"unknown parameter {args[k + 1][:40]!r}")
         raise GCSCommandError(64, "the parameters of the virtual E-727 are read-only")
 
@@ -520,7 +570,7 @@ class E727Session:
         device = self.device
         targets = []
         for name, text in _pairs(args):
-            i, value = self._axis(name), _number(text)
+            i, value = self._axis(name), _number(text, f"MOV/MVR position of axis {name}")
             if not device.servo[i]:
                 raise GCSCommandError(5, f"servo of axis {name} is off")
             if device.generators[i].mode:
@@ -544,9 +594,9 @@ class E727Session:
         return self._axes_query(args, lambda i: _fmt(self.device.target[i]))
 
     def _vel(self, args: list[str]) -> None:
-        values = [(self._axis(a), _number(v)) for a, v in _pairs(args)]
-        if any(v <= 0 for _, v in values):
-            raise GCSCommandError(17, "VEL must be > 0")
+        high = self.device.max_velocity
+        values = [(self._axis(a), _number(v, f"VEL of axis {a}", 0.0, high, low_open=True))
+                  for a, v in _pairs(args)]
         for i, v in values:
             self.device.velocity[i] = v
         self.device._apply_inputs()
@@ -570,7 +620,12 @@ class E727Session:
         return self._axes_query(args, lambda i: _fmt(self.device.travel))
 
     def _stp(self, args: list[str]) -> None:
-        self.device.hold()
+        """STP and #24: hold every axis; error 10 whatever happens."""
+        try:
+            if not self.device.closed:
+                self.device.hold()
+        except Exception:  # noqa: BLE001 - the stop is still reported
+            _log.exception("virtual E-727: hold on stop failed")
         raise GCSCommandError(10, "stopped")
 
     def _moving(self, args: list[str]) -> list[str]:
@@ -590,22 +645,19 @@ class E727Session:
     # ---- wave generator ----
 
     def _generator(self, text: str) -> int:
-        number = _integer(text)
-        if not 1 <= number <= len(self.device.generators):
-            raise GCSCommandError(17, f"no wave generator {text[:20]!r}")
-        return number - 1
+        count = len(self.device.generators)
+        return _integer(text, "wave generator", 1, count) - 1
 
     def _wav(self, args: list[str]) -> None:
         if len(args) < 3:
             raise GCSCommandError(1, "WAV <table> <X|&> <type> ...")
-        table, append, kind = _integer(args[0]), args[1], args[2].upper()
-        if not 1 <= table <= WAVE_TABLES:
-            raise GCSCommandError(17, f"no wave table {table}")
+        table, append, kind = _integer(args[0], "wave table", 1, WAVE_TABLES), args[1], \
+            args[2].upper()
         if append not in ("X", "&"):
             raise GCSCommandError(1, f"append must be X or &, got {append[:20]!r}")
         if any(g.mode and g.table == table for g in self.device.generators):
             raise GCSCommandError(73, f"wave table {table} is being output")
-        segment = self._wave_segment(kind, args[3:])
+        segment = self._wave_segment(kind, args[3:], 10 * self.device.travel)
         tables = self.device.wave_tables
         old = tables.get(table, np.zeros(0)) if append == "&" else np.zeros(0)
         others = sum(len(p) for t, p in tables.items() if t != table)
@@ -614,20 +666,24 @@ class E727Session:
         tables[table] = np.concatenate([old, segment])
 
     @staticmethod
-    def _wave_segment(kind: str, args: list[str]) -> np.ndarray:
+    def _wave_segment(kind: str, args: list[str], limit: float) -> np.ndarray:
+        """The points of a SIN_P or PNT segment; values within +-``limit`` (device units)."""
         if kind == "SIN_P":
             if len(args) != 6:
                 raise GCSCommandError(1, "SIN_P <seglen> <amp> <offset> <len> <start> <center>")
-            seglength, wavelength, start, center = (_integer(args[i]) for i in (0, 3, 4, 5))
-            amplitude, offset = _number(args[1]), _number(args[2])
-            if (not 1 <= seglength <= WAVE_POINTS or not 1 <= wavelength <= seglength
-                    or not 0 <= start < seglength or not 0 <= center <= wavelength):
-                raise GCSCommandError(17, "SIN_P lengths out of range")
+            seglength = _integer(args[0], "SIN_P segment length", 1, WAVE_POINTS)
+            amplitude = _number(args[1], "SIN_P amplitude", -limit, limit)
+            offset = _number(args[2], "SIN_P offset", -limit, limit)
+            wavelength = _integer(args[3], "SIN_P curve length", 1, seglength)
+            start = _integer(args[4], "SIN_P start point", 0, seglength - 1)
+            center = _integer(args[5], "SIN_P center point", 0, wavelength)
             return sin_p_segment(seglength, amplitude, offset, wavelength, start, center)
         if kind == "PNT":
-            if len(args) < 3 or _integer(args[1]) != len(args) - 2 or _integer(args[0]) < 1:
+            if len(args) < 3 or args[1] != str(len(args) - 2):
                 raise GCSCommandError(1, "PNT <first point> <n> <n values>")
-            return np.array([_number(v) for v in args[2:]])
+            _integer(args[0], "PNT first point", 1, WAVE_POINTS)
+            _integer(args[1], "PNT number of points", 1, WAVE_POINTS)
+            return np.array([_number(v, "PNT point", -limit, limit) for v in args[2:]])
         raise GCSCommandError(1, f"wave type {kind[:20]!r} is not supported (SIN_P, PNT)")
 
     def _wav_query(self, args: list[str]) -> list[str]:
@@ -635,26 +691,23 @@ class E727Session:
         pairs = _pairs(args) if args else [(str(t), "1") for t in sorted(tables)]
         lines = []
         for table, param in pairs:
-            number = _integer(table)
-            if not 1 <= number <= WAVE_TABLES or _integer(param) != 1:
-                raise GCSCommandError(17, f"WAV? {table} {param}: only parameter 1 (length)")
+            number = _integer(table, "WAV? wave table", 1, WAVE_TABLES)
+            _integer(param, "WAV? parameter (1: length)", 1, 1)
             lines.append(f"{number} 1={len(tables.get(number, ()))}")
         return lines
 
     def _wsl(self, args: list[str]) -> None:
-        selections = [(self._generator(g), _integer(t)) for g, t in _pairs(args)]
-        for g, table in selections:
-            if not 0 <= table <= WAVE_TABLES:
-                raise GCSCommandError(17, f"no wave table {table}")
+        selections = [(self._generator(g), _integer(t, "WSL wave table", 0, WAVE_TABLES))
+                      for g, t in _pairs(args)]
+        for g, _ in selections:
             if self.device.generators[g].mode:
                 raise GCSCommandError(73, f"wave generator {g + 1} runs")
         for g, table in selections:
             self.device.generators[g].table = table
 
     def _wgc(self, args: list[str]) -> None:
-        settings = [(self._generator(g), _integer(c)) for g, c in _pairs(args)]
-        if any(c < 0 for _, c in settings):
-            raise GCSCommandError(17, "WGC cycles must be >= 0")
+        settings = [(self._generator(g), _integer(c, "WGC cycles", 0, INT32[1]))
+                    for g, c in _pairs(args)]
         for g, cycles in settings:
             self.device.generators[g].cycles = cycles
 
@@ -663,11 +716,10 @@ class E727Session:
             raise GCSCommandError(1, "WTR {<generator> <rate> <interpolation>}")
         settings = []
         for k in range(0, len(args), 3):
-            number, rate, interpolation = (_integer(a) for a in args[k:k + 3])
-            gens = range(len(self.device.generators)) if number == 0 else [
-                self._generator(args[k])]
-            if rate < 1 or interpolation not in (0, 1):
-                raise GCSCommandError(17, "WTR rate must be >= 1, interpolation 0 or 1")
+            number = _integer(args[k], "WTR wave generator", 0, len(self.device.generators))
+            rate = _integer(args[k + 1], "WTR table rate", 1, MAX_RATE)
+            interpolation = _integer(args[k + 2], "WTR interpolation", 0, 1)
+            gens = range(len(self.device.generators)) if number == 0 else [number - 1]
             settings += [(g, rate, interpolation) for g in gens]
         for g, rate, interpolation in settings:
             self.device.generators[g].rate = rate
@@ -675,10 +727,12 @@ class E727Session:
 
     def _wgo(self, args: list[str]) -> None:
         device = self.device
-        modes = [(self._generator(g), _integer(m)) for g, m in _pairs(args)]
+        modes = [(self._generator(g), _integer(m, "WGO start mode", 0, INT32[1]))
+                 for g, m in _pairs(args)]
         for g, mode in modes:
             if mode and not mode & 1:
-                raise GCSCommandError(17, f"WGO mode {mode}: only 0 (stop) and 1 (start)")
+                raise GCSCommandError(17, f"WGO start mode {mode}: only 0 (stop) and odd modes "
+                                          "(start now) are emulated")
             if mode:
                 self._check_wave_start(g)
         started = False
@@ -723,15 +777,15 @@ class E727Session:
     # ---- data recorder ----
 
     def _table(self, text: str, allow_all: bool = False) -> int:
-        number = _integer(text)
+        number = _integer(text, "record table")
         if not (0 if allow_all else 1) <= number <= RECORD_TABLES:
             raise GCSCommandError(57, f"no record table {text[:20]!r}")
         return number
 
     def _rtr(self, args: list[str]) -> None:
-        if len(args) != 1 or _integer(args[0]) < 1:
-            raise GCSCommandError(17, "RTR <rate >= 1>")
-        self.device.recorder.rate = _integer(args[0])
+        if len(args) != 1:
+            raise GCSCommandError(1, "RTR <record table rate>")
+        self.device.recorder.rate = _integer(args[0], "RTR record table rate", 1, MAX_RATE)
 
     def _rtr_query(self, args: list[str]) -> list[str]:
         return [str(self.device.recorder.rate)]
@@ -744,7 +798,8 @@ class E727Session:
             raise GCSCommandError(1, "DRC {<table> <source> <option>}")
         settings = []
         for k in range(0, len(args), 3):
-            table, source, option = self._table(args[k]), args[k + 1], _integer(args[k + 2])
+            table, source = self._table(args[k]), args[k + 1]
+            option = _integer(args[k + 2], "DRC record option")
             self._axis(source)
             if option not in RECORD_OPTIONS:
                 raise GCSCommandError(58, f"record option {option} (supported: 0 1 2 3)")
@@ -765,10 +820,12 @@ class E727Session:
         settings = []
         for k in range(0, len(args), 3):
             self._table(args[k], allow_all=True)
-            trigger = _integer(args[k + 1])
+            trigger = _integer(args[k + 1], "DRT trigger source")
             if trigger not in TRIGGERS:
-                raise GCSCommandError(17, f"trigger {trigger} (supported: 0 1 2 4 9)")
-            settings.append((trigger, args[k + 2]))
+                raise GCSCommandError(17, f"DRT trigger source must be one of 0 1 2 4 9, got "
+                                          f"{trigger}")
+            value = _number(args[k + 2], "DRT value")
+            settings.append((trigger, _fmt(value)))
         recorder = self.device.recorder
         recorder.trigger, recorder.trigger_value = settings[-1]
         if recorder.trigger == 4:
@@ -789,7 +846,9 @@ class E727Session:
         configured = [t for t in range(1, RECORD_TABLES + 1) if recorder.options[t - 1]]
         if len(args) == 1:
             raise GCSCommandError(1, "DRR? [<offset> <n> [{<table>}]]")
-        offset, n = (_integer(args[0]), _integer(args[1])) if args else (1, recorder.count)
+        offset, n = ((_integer(args[0], "DRR? start point", 1, RECORD_SAMPLES),
+                      _integer(args[1], "DRR? number of points", 1, RECORD_SAMPLES))
+                     if args else (1, recorder.count))
         tables = [self._table(t) for t in args[2:]] or configured
         if not tables or any(not recorder.options[t - 1] for t in tables):
             raise GCSCommandError(57, "record table not configured")
@@ -822,7 +881,6 @@ _COMMANDS = {
     "RTR": "rtr", "RTR?": "rtr_query", "TNR?": "tnr_query", "DRC": "drc", "DRC?": "drc_query",
     "DRT": "drt", "DRT?": "drt_query", "DRL?": "drl_query", "DRR?": "drr_query",
 }
-_BYTE_QUERIES = ("\x05", "\x06", "\x07", "\x09")
 
 
 def _split(command: str) -> tuple[str, list[str]]:
@@ -838,21 +896,37 @@ def _pairs(args: list[str]) -> list[tuple[str, str]]:
     return list(zip(args[0::2], args[1::2], strict=True))
 
 
-def _number(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise GCSCommandError(1, f"not a number: {text[:40]!r}") from None
-    if not math.isfinite(value):
-        raise GCSCommandError(1, f"not a finite number: {text[:40]!r}")
+_DECIMAL = re.compile(r"[+-]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
+_INTEGER = re.compile(r"[+-]?[0-9]{1,20}|0[xX][0-9a-fA-F]{1,16}")
+INT32 = (-2**31, 2**31 - 1)
+
+
+def _number(text: str, name: str = "value", low: float = -math.inf, high: float = math.inf,
+            *, low_open: bool = False) -> float:
+    """A GCS float: plain decimal with an optional exponent (no ``_``, ``inf``, ``nan`` or hex);
+    error 1 if it is not one, 17 if it is not finite or outside [low, high] (``(low, high]``
+    with ``low_open``)."""
+    if not _DECIMAL.fullmatch(text):
+        raise GCSCommandError(1, f"{name} is not a number: {text[:40]!r}")
+    value = float(text)
+    above = value > low if low_open else value >= low
+    if not math.isfinite(value) or not above or value > high:
+        bounds = f"{'(' if low_open else '['}{low:g}, {high:g}]"
+        raise GCSCommandError(17, f"{name} must be in {bounds}, got {text[:40]}")
     return value
 
 
-def _integer(text: str) -> int:
-    try:
-        return int(text, 16) if text.lower().startswith("0x") else int(text)
-    except ValueError:
-        raise GCSCommandError(1, f"not an integer: {text[:40]!r}") from None
+def _integer(text: str, name: str = "value", low: int = INT32[0], high: int = INT32[1]) -> int:
+    """A GCS integer: decimal or ``0x`` hex digits; error 1 if it is not one, 17 if it is outside
+    [low, high]."""
+    if not _INTEGER.fullmatch(text):
+        if re.fullmatch(r"[+-]?[0-9]+|0[xX][0-9a-fA-F]+", text):
+            raise GCSCommandError(17, f"{name} must be in [{low}, {high}], got {text[:40]}...")
+        raise GCSCommandError(1, f"{name} is not an integer: {text[:40]!r}")
+    value = int(text, 16) if text[:2] in ("0x", "0X") else int(text)
+    if not low <= value <= high:
+        raise GCSCommandError(17, f"{name} must be in [{low}, {high}], got {value}")
+    return value
 
 
 def _boolean(text: str) -> bool:
@@ -880,14 +954,20 @@ class VirtualE727Server:
         TCP port (0: a free one, read ``address``; the real E-727 uses 50000).
     device : VirtualE727, optional
         The simulated controller (default: one made from ``device_options``).
+    max_connections : int
+        Clients served at once (``GCSServer``).
+    idle_eviction : float
+        Seconds without a command after which a client may lose its slot to a waiting one.
     **device_options
         Passed to ``VirtualE727`` (``fmu_path``, ``axes``, ``unit``, ``parameters`` ...).
     """
 
     def __init__(self, host: str = "127.0.0.1", port: int = 0, *,
-                 device: VirtualE727 | None = None, **device_options: object):
+                 device: VirtualE727 | None = None, max_connections: int = 8,
+                 idle_eviction: float = 2.0, **device_options: object):
         self.device = device or VirtualE727(**device_options)
-        self.server = GCSServer(self.device.session, host, port)
+        self.server = GCSServer(self.device.session, host, port,
+                                max_connections=max_connections, idle_eviction=idle_eviction)
 
     @property
     def address(self) -> tuple[str, int]:
