@@ -21,6 +21,8 @@ from pathlib import Path
 __all__ = ["main"]
 
 EXIT_OK, EXIT_ERROR = 0, 1
+EXIT_INTERRUPTED = 130  # Ctrl-C, as a shell reports SIGINT
+ENDED_EARLY = ("interrupted", "link_lost", "device_error", "watchdog")  # HIL run statuses
 
 
 def _build_fmus(args: argparse.Namespace) -> int:
@@ -67,13 +69,29 @@ def _run(args: argparse.Namespace) -> int:
     summary = run_scenario(scenario, out, fmu_dir=args.fmu_dir, workers=args.workers,
                            progress=not args.quiet)
     print(format_metrics(summary))
+    _print_loop_timing(summary)
     print(f"results in {out}")
+    if summary.get("status") in ENDED_EARLY:  # HIL (gcs-hardening): the one-line reason
+        print(f"lasersteer: {summary['status']}: {summary.get('message', '')}", file=sys.stderr)
+        return EXIT_INTERRUPTED if summary["status"] == "interrupted" else EXIT_ERROR
     errors = [c["folder"] for c in summary.get("cases", []) if c["status"] == "error"]
     if errors:
         print(f"lasersteer: error: {len(errors)} of {len(summary['cases'])} cases raised: "
               f"{', '.join(errors)} (see their summary.json)", file=sys.stderr)
         return EXIT_ERROR
     return EXIT_OK
+
+
+def _print_loop_timing(summary: dict) -> None:
+    """A HIL run's loop timing (stdout) and a warning on missed deadlines (stderr)."""
+    if "loop_timing" not in summary:
+        return
+    from cosim.hil import format_loop_timing, loop_timing_warning
+
+    print(format_loop_timing(summary["loop_timing"]))
+    warning = loop_timing_warning(summary["loop_timing"])
+    if warning:
+        print(f"lasersteer: {warning}", file=sys.stderr)
 
 
 def _positive_int(text: str) -> int:
@@ -98,6 +116,11 @@ A sweep (a [sweep] table, or --set sweep.<section.key>=[...]) writes one folder 
 table.csv, summary.json and heatmap.png (two swept keys) or sweep.png (one). Exit code 1 if the
 scenario is invalid, the FMUs do not build or load, a single run raises, or any sweep case
 raised (the other cases still run and are written).
+
+Hardware in the loop (--mirror emulator|hardware): the run prints its loop timing and writes
+loop_timing.png; a lost link, a controller error or the watchdog ends it with its status
+(link_lost, device_error, watchdog), a one-line reason, exit code 1 and the results so far;
+Ctrl-C likewise (status interrupted, exit code 130).
 """
 
 
@@ -195,7 +218,6 @@ def _add_export(commands: argparse._SubParsersAction) -> None:
 
 
 def _freqresp(args: argparse.Namespace) -> int:
-    from cosim.hil import parse_address
     from cosim.scenario import parse_override
     from fmu.build import build_fmu
     from hardware_bridge.freqresp import (
@@ -209,11 +231,14 @@ def _freqresp(args: argparse.Namespace) -> int:
     if args.target == "fmu":
         measured = measure_fmu(fmu, params)
     else:
+        from cosim.hil import report_line
+        from hardware_bridge.address import parse_address
         from hardware_bridge.freqresp import measure_on_controller
 
-        address = None if args.target == "emulator" else parse_address(args.target)
+        address = (None if args.target == "emulator"
+                   else parse_address(args.target, "freqresp --target"))
         measured = measure_on_controller(fmu, params, address, axis=args.axis,
-                                         unit_scale=args.unit_scale)
+                                         unit_scale=args.unit_scale, log=report_line)
     summary = write_frequency_response(args.out, measured, model_transfer_function(params),
                                        source=args.target)
     print(f"bandwidth {summary['bandwidth_hz']:.1f} Hz (model "
@@ -234,7 +259,9 @@ def _add_freqresp(commands: argparse._SubParsersAction) -> None:
                "  lasersteer freqresp --target emulator --out results/freqresp-emulator\n"
                "  lasersteer freqresp --target 192.168.0.10:50000 --axis 1 --out results/e727",
         formatter_class=argparse.RawDescriptionHelpFormatter)
-    fr.add_argument("--target", default="fmu", help="fmu | emulator | HOST:PORT (default: fmu)")
+    fr.add_argument("--target", default="fmu",
+                    help="fmu | emulator | HOST:PORT | usb:SERIAL | rs232:PORT:BAUD "
+                         "(default: fmu)")
     fr.add_argument("--out", type=Path, required=True, help="results folder")
     fr.add_argument("--set", action="append", default=[], metavar="PARAMETER=VALUE",
                     help="MirrorS334 parameter of the model (and of the emulator), repeatable")
@@ -252,10 +279,22 @@ def _emulator(args: argparse.Namespace) -> int:
     from fmu.build import build_fmu
     from hardware_bridge.virtual_e727 import VirtualE727Server
 
+    options, what = {}, "the S-334 defaults"
+    if args.scenario:
+        from cosim.hil import emulator_options
+        from cosim.scenario import load_scenario, parse_override
+
+        scenario = load_scenario(args.scenario, dict(parse_override(t) for t in args.set))
+        options, what = emulator_options(scenario), f"the mirror of {scenario.name}"
+    elif args.set:
+        raise ValueError("emulator --set needs --scenario (it overrides that scenario's values)")
     server = VirtualE727Server(args.host, args.port,
-                               fmu_path=build_fmu("MirrorS334", args.fmu_dir)).start()
+                               fmu_path=build_fmu("MirrorS334", args.fmu_dir), **options).start()
     host, port = server.address
-    print(f"virtual E-727 (GCS 2.0, axes 1 2 in urad) listening on {host}:{port}", flush=True)
+    device = server.device
+    print(f"virtual E-727 (GCS 2.0, axes {' '.join(device.axes)} in {device.unit_name}, travel "
+          f"+-{device.travel:g} {device.unit_name}: {what}) listening on {host}:{port}",
+          flush=True)
     signal.signal(signal.SIGTERM, lambda *_: server.request_stop())
     server.serve_forever()  # until SIGINT or SIGTERM
     return EXIT_OK
@@ -267,13 +306,23 @@ def _add_emulator(commands: argparse._SubParsersAction) -> None:
         description="Serve a virtual E-727 with an S-334 mirror: unmodified pipython connects to "
                     "it (GCSDevice(gateway=PISocket(host, port))); the MirrorS334 FMU runs in "
                     "real time. Serves until SIGINT (Ctrl-C) or SIGTERM.",
-        epilog="example: lasersteer emulator --port 50000")
+        epilog="examples:\n  lasersteer emulator --port 50000\n"
+               "  lasersteer emulator --scenario paper-static-helix --port 50000\n\n"
+               "--scenario takes the scenario's true mirror ([mirror]: travel, bandwidth, ideal) "
+               "and its [hardware] axes and unit,\nso that 'lasersteer run SCENARIO --mirror "
+               "hardware --address 127.0.0.1:PORT' runs against it as against a real E-727.",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
     emulator.add_argument("--host", default="127.0.0.1",
                           help="address to bind (default: 127.0.0.1, loopback only)")
     emulator.add_argument("--port", type=int, default=50000,
                           help="TCP port (default: 50000 as the E-727; 0 picks a free one)")
     emulator.add_argument("--fmu-dir", type=Path, default=None,
                           help="where to build the FMUs (default: build/fmu)")
+    emulator.add_argument("--scenario", default=None,
+                          help="serve this scenario's mirror (default: the S-334's defaults, "
+                               "+-26 mrad, axes 1 2 in urad)")
+    emulator.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                          help="override a value of --scenario (a TOML value); repeatable")
     emulator.set_defaults(func=_emulator)
 
 
@@ -431,13 +480,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the process exit code."""
     from fmu.build import BuildError
     from fmu.loading import FmuCallError
+    from hardware_bridge.errors import BridgeError
 
     args = _parser().parse_args(argv)
     try:
         return args.func(args)
-    except (BuildError, FmuCallError, ValueError, KeyError, OSError) as error:
+    except (BuildError, FmuCallError, ValueError, KeyError, OSError, BridgeError) as error:
         print(f"lasersteer: error: {error}", file=sys.stderr)
         return EXIT_ERROR
+    except KeyboardInterrupt:  # outside a run's loop (which saves its results itself)
+        print("lasersteer: interrupted (Ctrl-C)", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -20,10 +20,11 @@ from controllers.controller import (
     PathFollowingController,
 )
 from cosim.master import Block, CoSimulation
-from cosim.metrics import frame_errors, project, summarize
+from cosim.metrics import METRIC_KEYS, frame_errors, project, summarize
 from cosim.plant import marker_count_of, open_plant, plant_connections
 from cosim.scenario import Scenario
 from cosim.scene import Scene, build_scene
+from hardware_bridge.errors import BridgeError
 
 __all__ = ["RunResult", "run_closed_loop"]
 
@@ -35,7 +36,8 @@ SIDES = ("left", "right")
 class RunResult:
     """What a closed-loop run produced."""
 
-    status: str                              # completed | timeout | failed
+    status: str                              # completed | timeout | failed, or (ended early)
+                                             # interrupted | link_lost | device_error | watchdog
     series: dict[str, np.ndarray]            # per master step
     frames: dict[str, np.ndarray]            # per camera frame: errors and controller values
     metrics: dict[str, dict[str, float]]
@@ -47,6 +49,9 @@ class RunResult:
     references: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
     # wall-clock pacing of a hardware-in-the-loop run (period, jitter, deadline misses)
     loop_timing: dict[str, float] = field(default_factory=dict)
+    # ---- HIL (gcs-hardening): why a run ended early (one line), per-step loop timing ----
+    message: str = ""
+    loop_trace: dict[str, np.ndarray] = field(default_factory=dict)  # period_s, late_s
 
 
 class _FrameReader:
@@ -133,33 +138,52 @@ def _run(scenario: Scenario, scene: Scene, master: CoSimulation,
     references: dict[str, dict[str, np.ndarray]] = {}
     last_markers = np.zeros((scene.marker_count, 3))
     events: dict[str, int] = {}
-    status = "timeout"
-    for k in range(total_steps):
-        if k % steps_per_frame == 0:
-            obs, spot, markers = reader.observe(master.time)
-            command = controller.start(obs) if k == 0 else controller.step(obs)
-            for event in command.events:
-                events[event] = events.get(event, 0) + 1
-            if command.finished:  # the spot is past the end: that frame is not path following
-                status = "completed"
-                break
-            frames.append(_frame_record(obs.time, command, spot, markers, scene))
-            references.setdefault("first", _reference(markers, scene))
-            last_markers = markers
-            if frames[-1]["e_w_mm"] > LOST_ERROR_MM:
-                status = "failed"
-                break
-            command_mirror([*command.target, *command.velocity])
-            if progress:
-                progress(master.time)
-        master.step()
+    status, message = "timeout", ""
+    # ---- HIL (gcs-hardening): Ctrl-C or a bridge error ends the run with what it recorded ----
+    try:
+        for k in range(total_steps):
+            if k % steps_per_frame == 0:
+                obs, spot, markers = reader.observe(master.time)
+                command = controller.start(obs) if k == 0 else controller.step(obs)
+                for event in command.events:
+                    events[event] = events.get(event, 0) + 1
+                if command.finished:  # the spot is past the end: that frame is not path following
+                    status = "completed"
+                    break
+                frames.append(_frame_record(obs.time, command, spot, markers, scene))
+                references.setdefault("first", _reference(markers, scene))
+                last_markers = markers
+                if frames[-1]["e_w_mm"] > LOST_ERROR_MM:
+                    status = "failed"
+                    break
+                command_mirror([*command.target, *command.velocity])
+                if progress:
+                    progress(master.time)
+            master.step()
+    except (KeyboardInterrupt, BridgeError) as error:
+        status, message = _ended_early(blocks["mirror"], error, master.time)
+    # ---- end HIL ----
     references["last"] = _reference(last_markers, scene)
     result = _result(status, recorder.table(), frames, events, scene, settings["settle_time"])
     result.references = references
+    result.message = message
     timing = getattr(blocks["mirror"], "timing", None)
     if timing is not None:
         result.loop_timing = timing.summary(settings["step_size"])
+        result.loop_trace = timing.trace()
     return result
+
+
+def _ended_early(mirror: Block, error: BaseException, time: float) -> tuple[str, str]:
+    """(status, one-line reason) of a run ended by Ctrl-C or a bridge error (HIL,
+    gcs-hardening). The bridge stopped the mirror on its own errors; on Ctrl-C it is stopped
+    here (a block without ``safe_stop``, the FMU, has nothing to stop)."""
+    if isinstance(error, BridgeError):
+        return error.status, str(error)
+    stop = getattr(mirror, "safe_stop", None)
+    report = stop("Ctrl-C") if stop is not None else None
+    return "interrupted", (f"interrupted (Ctrl-C) at t = {time:.3f} s"
+                           + (f"; {report}" if report is not None else ""))
 
 
 def _frame_record(time: float, command: Command, spot: np.ndarray, markers: np.ndarray,
@@ -182,7 +206,7 @@ def _reference(markers: np.ndarray, scene: Scene) -> dict[str, np.ndarray]:
 
 def _result(status: str, series: dict, frames: list[dict], events: dict, scene: Scene,
             settle_time: float) -> RunResult:
-    keys = sorted({k for f in frames for k in f})
+    keys = sorted({k for f in frames for k in f} or {"time", *METRIC_KEYS})  # none: ended early
     table = {k: np.array([f.get(k, np.nan) for f in frames], float) for k in keys}
     spot = np.column_stack([series[f"target.spot_{a}"] for a in "xyz"])
     step_speed = np.linalg.norm(np.diff(spot, axis=0), axis=1) / np.diff(series["time"]) * 1e3

@@ -1,63 +1,95 @@
 """Hardware in the loop: the closed loop with the mirror FMU replaced by the S-334 bridge,
-against the virtual E-727 (started here on loopback) or a real controller at an address,
-paced in wall-clock time. Scenario section ``[hardware]``: ``mirror = "fmu" | "emulator" |
-"hardware"``, ``address = "HOST:PORT"``, ``axes``, ``unit_scale``, ``safety_margin``.
+against the virtual E-727 (started here on loopback) or a controller at an address (a real
+E-727, or a stand-alone ``lasersteer emulator``), paced in wall-clock time. Scenario section
+``[hardware]``: ``mirror = "fmu" | "emulator" | "hardware"``, ``address = "HOST:PORT"``,
+``axes``, ``unit_scale``, ``safety_margin``.
+
+A HIL run reports on stderr what the controller session found and set, prints its loop timing
+(``format_loop_timing``) and warns about missed deadlines (``loop_timing_warning``).
 """
 
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable, Iterator
+import sys
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
+from typing import Any
 
 from cosim.closed_loop import RunResult, run_closed_loop
 from cosim.scenario import Scenario, ScenarioError
 from cosim.scene import Scene
+from hardware_bridge.address import Address
+from hardware_bridge.address import parse_address as parse_controller_address
 from hardware_bridge.emulator_process import emulator_process
+from hardware_bridge.errors import AddressError
 
-__all__ = ["parse_address", "run_case"]
+__all__ = ["emulator_options", "format_loop_timing", "loop_timing_warning", "parse_address",
+           "report_line", "run_case"]
 
 OPTICS = ("pivot_x", "pivot_y", "pivot_z", "mirror_rx", "mirror_ry", "mirror_rz",
           "laser_dir_x", "laser_dir_y", "laser_dir_z")
+MISS_WARNING_SHARE = 0.0  # warn when more than this share of the steps missed their deadline
 
 
-def parse_address(text: str) -> tuple[str, int]:
-    """``HOST:PORT`` -> (host, port), with a clear error."""
-    host, sep, port = text.rpartition(":")
-    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise ScenarioError(f"scenario hardware.address must be HOST:PORT with a port in "
-                            f"[1, 65535], got {text!r}")
-    return host, int(port)
+def parse_address(text: str) -> Address:
+    """The scenario's ``hardware.address`` (``HOST:PORT``, ``usb:SERIAL``, ``rs232:PORT:BAUD``)
+    through the one parser, ``hardware_bridge.address``; ScenarioError naming the field."""
+    try:
+        return parse_controller_address(text, "scenario hardware.address")
+    except AddressError as error:
+        raise ScenarioError(str(error)) from None
+
+
+def emulator_options(scenario: Scenario) -> dict[str, Any]:
+    """What a virtual E-727 needs to stand in for the scenario's mirror: the MirrorS334
+    parameters of ``[mirror]`` (travel, bandwidth, ideal ...) and ``[hardware]`` axes and unit
+    (``axes``, ``unit`` in rad per device unit, ``unit_name``)."""
+    from hardware_bridge.s334 import unit_name
+
+    hardware = scenario["hardware"]
+    return {"axes": tuple(hardware["axes"]), "unit": hardware["unit_scale"],
+            "unit_name": unit_name(hardware["unit_scale"]),
+            "parameters": dict(scenario["mirror"])}
+
+
+def report_line(line: str) -> None:
+    """A one-line HIL report on stderr, beside the progress bar."""
+    from tqdm import tqdm
+
+    tqdm.write(line, file=sys.stderr)
+    sys.stderr.flush()
 
 
 @contextlib.contextmanager
-def _controller_address(scenario: Scenario, fmu_paths: dict[str, Path]) -> Iterator[tuple]:
-    """The (host, port) to connect to; for ``emulator`` a virtual E-727 serving meanwhile,
+def _controller_address(scenario: Scenario, fmu_paths: dict[str, Path]) -> Iterator[Address]:
+    """The controller to connect to; for ``emulator`` a virtual E-727 serving meanwhile,
     backed by a MirrorS334 FMU with the scenario's true mirror parameters."""
     hardware = scenario["hardware"]
     if hardware["mirror"] == "hardware":
-        address = hardware["address"]
-        yield address if address.startswith(("usb:", "rs232:")) else parse_address(address)
+        yield parse_address(hardware["address"])
         return
-    with emulator_process(fmu_paths["MirrorS334"], tuple(hardware["axes"]),
-                          hardware["unit_scale"], dict(scenario["mirror"])) as address:
-        yield address
+    options = emulator_options(scenario)
+    with emulator_process(fmu_paths["MirrorS334"], options["axes"], options["unit"],
+                          options["parameters"]) as (host, port):
+        report_line(f"mirror: a virtual E-727 for this run on {host}:{port} (the scenario's "
+                    f"mirror; a stand-alone one is used with --mirror hardware --address)")
+        yield Address("tcp", host=host, port=port)
 
 
 def _bridge_factory(scenario: Scenario, fmu_paths: dict[str, Path],
-                    address: tuple[str, int] | str) -> Callable[[Scene], object]:
-    from hardware_bridge.s334 import BridgeSettings, S334Bridge, connect, connect_tcp
+                    address: Address) -> Callable[[Scene], object]:
+    from hardware_bridge.s334 import BridgeSettings, S334Bridge
+    from hardware_bridge.session import connect
 
     hardware = scenario["hardware"]
     optics = {k: v for k, v in scenario["mirror"].items() if k in OPTICS}
     settings = BridgeSettings(axes=tuple(hardware["axes"]), unit_scale=hardware["unit_scale"],
                               safety_margin=hardware["safety_margin"], optics=optics)
 
-    def device() -> object:
-        return connect(address) if isinstance(address, str) else connect_tcp(*address)
-
     def make(scene: Scene) -> S334Bridge:
-        return S334Bridge(device, fmu_paths["MirrorS334"], settings)
+        return S334Bridge(lambda: connect(address), fmu_paths["MirrorS334"], settings,
+                          log=report_line)
 
     return make
 
@@ -70,3 +102,25 @@ def run_case(scenario: Scenario, fmu_paths: dict[str, Path],
     with _controller_address(scenario, fmu_paths) as address:
         return run_closed_loop(scenario, fmu_paths, progress=progress,
                                mirror=_bridge_factory(scenario, fmu_paths, address))
+
+
+def format_loop_timing(timing: Mapping[str, float]) -> str:
+    """One line: steps, nominal and mean period, RMS and largest jitter (ms), misses."""
+    def ms(key: str) -> str:
+        value = timing.get(key)
+        return "-" if value is None or value != value else f"{value * 1e3:.3g}"
+
+    return (f"loop timing: {timing.get('steps', 0)} paced steps of {ms('period_nominal_s')} ms:"
+            f" period {ms('period_mean_s')} ms mean, jitter {ms('jitter_rms_s')} ms RMS, "
+            f"{ms('jitter_max_s')} ms max; {timing.get('deadline_misses', 0)} deadlines missed")
+
+
+def loop_timing_warning(timing: Mapping[str, float]) -> str | None:
+    """A warning line when steps missed their deadline (None otherwise)."""
+    misses, steps = int(timing.get("deadline_misses", 0)), int(timing.get("steps", 0))
+    if misses <= MISS_WARNING_SHARE * max(steps, 1):
+        return None
+    share = 100.0 * misses / max(steps, 1)
+    return (f"warning: {misses} of {steps} paced steps missed their deadline ({share:.1f} %): "
+            f"the mirror got its commands late; use a longer scenario.step_size or a less "
+            f"loaded PC (see loop_timing.png)")

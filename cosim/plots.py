@@ -1,8 +1,10 @@
 """Plots of results (matplotlib, PNG). Computation modules never import this one.
 
 Closed-loop runs get the paper's Figs. 8-10 (``closed_loop_plots``: paths in both images, errors
-and speed over time, the path on the surface); sweeps get the paper's Table I as a heat map, or a
-line plot for one swept key (``sweep_plots``). Lengths are drawn in mm, images in px.
+and speed over time, the path on the surface), and hardware-in-the-loop runs their loop timing
+(``loop_timing.png``: period and jitter per paced step); sweeps get the paper's Table I as a
+heat map, or a line plot for one swept key (``sweep_plots``). Lengths are drawn in mm, images in
+px.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ if TYPE_CHECKING:
 __all__ = [
     "closed_loop_plots",
     "errors_plot",
+    "loop_timing_plot",
     "path3d_plot",
     "paths_plot",
     "plant_sweep_plot",
@@ -86,7 +89,8 @@ def plant_sweep_plot(series: dict[str, np.ndarray], markers_px: dict[str, np.nda
 
 def closed_loop_plots(result: RunResult, out_dir: Path, *,
                       scenario: Scenario | None = None) -> list[Path]:
-    """Write ``paths.png``, ``errors.png``, ``speed.png`` and ``path3d.png`` into ``out_dir``.
+    """Write ``paths.png``, ``errors.png``, ``speed.png`` and ``path3d.png`` into ``out_dir``,
+    and ``loop_timing.png`` for a run with a paced (hardware) mirror.
 
     Parameters
     ----------
@@ -111,6 +115,10 @@ def closed_loop_plots(result: RunResult, out_dir: Path, *,
     errors_plot(result.frames, paths[1], settle_time=settle, title=title)
     speed_plot(result.frames, paths[2], speed_mm_s=v0, settle_time=settle, title=title)
     path3d_plot(result, paths[3], title=title)
+    trace = getattr(result, "loop_trace", None)  # HIL (gcs-hardening): loop_timing.png
+    if trace and np.any(np.isfinite(trace.get("period_s", ()))):
+        paths.append(out_dir / "loop_timing.png")
+        loop_timing_plot(trace, result.loop_timing["period_nominal_s"], paths[-1], title=title)
     return paths
 
 
@@ -297,23 +305,36 @@ def sweep_line_plot(summary: Mapping[str, Any], path: Path) -> None:
     save_figure(fig, path)
 
 
-def bode_plot(measured: object, model: object, fitted: object, path: Path,
-              title: str = "MirrorS334 frequency response") -> None:
-    """Measured gain and phase beside the reference model and the fitted one (Bode, PNG)."""
-    f = measured.frequencies
-    dense = np.geomspace(f.min() / 2, f.max() * 1.5, 400)
-    fig, (gain, phase) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
-    for curve, label, style in ((model.evaluate(dense), "reference model (FMU)", "k-"),
-                                (fitted.evaluate(dense), "fitted 2nd order + delay", "C1--")):
-        gain.semilogx(dense, 20 * np.log10(np.abs(curve)), style, label=label)
-        phase.semilogx(dense, np.degrees(np.unwrap(np.angle(curve))), style, label=label)
-    gain.semilogx(f, measured.gain_db, "C0o", label="measured")
-    phase.semilogx(f, measured.phase_deg, "C0o", label="measured")
-    gain.axhline(-3.0103, color="0.6", lw=0.8, ls=":")
-    gain.set(ylabel="gain (dB)", title=title)
-    phase.set(xlabel="frequency (Hz)", ylabel="phase (deg)")
-    for ax in (gain, phase):
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=8)
+# ---- hardware in the loop (gcs-hardening): the paced loop's period and jitter ----
+# (the Bode plot of the frequency-response check moved to hardware_bridge/output.py)
+
+def loop_timing_plot(trace: Mapping[str, np.ndarray], nominal: float, path: Path,
+                     title: str = "") -> None:
+    """Period of every paced step (ms) against the nominal master step, steps that missed
+    their deadline marked, and the histogram of the jitter (period - nominal, ms).
+
+    ``trace``: ``period_s`` (NaN: none) and ``late_s`` per step (s), ``LoopTiming.trace()``;
+    ``nominal``: the master step (s).
+    """
+    period = np.asarray(trace["period_s"], float) * 1e3
+    late = np.asarray(trace.get("late_s", np.zeros_like(period)), float)
+    steps = np.arange(len(period))
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(9, 6))
+    top.plot(steps, period, lw=0.7, label="period")
+    top.axhline(nominal * 1e3, color="k", ls="--", lw=1, label=f"nominal {nominal * 1e3:g} ms")
+    missed = late > 0
+    if missed.any():
+        shown = np.where(np.isnan(period), nominal * 1e3, period)
+        top.plot(steps[missed], shown[missed], "x", color="C3", ms=5,
+                 label=f"deadline missed ({int(missed.sum())})")
+    top.set(xlabel="step", ylabel="period (ms)", title=title or "Paced loop: period per step")
+    top.grid(alpha=0.3)
+    top.legend(fontsize=8, loc="upper right")
+    jitter = period[~np.isnan(period)] - nominal * 1e3
+    bottom.hist(jitter, bins=min(60, max(len(jitter) // 5, 5)), color="C0")
+    rms = float(np.sqrt(np.mean(jitter ** 2))) if len(jitter) else math.nan
+    bottom.set(xlabel="jitter: period - nominal (ms)", ylabel="steps",
+               title=f"jitter RMS {rms:.3g} ms, max {np.max(np.abs(jitter), initial=0):.3g} ms")
+    bottom.grid(alpha=0.3)
     fig.tight_layout()
     save_figure(fig, path)

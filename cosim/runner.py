@@ -140,6 +140,7 @@ def case_summary(result: RunResult, scenario: Scenario) -> dict[str, Any]:
             "metrics": _metric_table(result.metrics),
             "metrics_converged": _metric_table(result.metrics_converged),
             **({"loop_timing": result.loop_timing} if result.loop_timing else {}),
+            **({"message": result.message} if result.message else {}),  # HIL: why it ended
             "environment": environment_info()}
 
 

@@ -11,15 +11,22 @@ from __future__ import annotations
 
 import contextlib
 import math
-from collections.abc import Mapping
+import time
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import control
 import numpy as np
 from scipy.optimize import least_squares
 
 from fmu.loading import FmuBlock
+from hardware_bridge.address import Address, parse_address
+from hardware_bridge.errors import DeviceError
+
+if TYPE_CHECKING:
+    from hardware_bridge.session import DeviceSession
 
 __all__ = ["FittedModel", "FrequencyResponse", "compare", "fit_second_order", "measure_device",
            "measure_fmu", "measure_on_controller", "write_frequency_response",
@@ -204,60 +211,106 @@ def visual_loop_margins(mirror: FittedModel, frame_rate: float = 25.0,
 SERVO_UPDATE_TIME = 0x0E000200  # E-727 parameter id of the servo cycle (s)
 
 
-def measure_device(device: object, axis: str, frequencies: tuple[float, ...],
+def measure_device(session: DeviceSession, axis: str, frequencies: tuple[float, ...],
                    amplitude: float, settle_periods: int = 3, fit_periods: int = 3,
                    timeout: float = 30.0) -> FrequencyResponse:
     """Sine sweep of one axis of a PI controller through its wave generator and data recorder.
 
-    ``device`` is a connected pipython ``GCSDevice`` with the servo on; ``amplitude`` is in the
-    axis' units (peak to peak of the wave). Per frequency: a SIN_P wave table of one period
-    (a whole number of servo cycles, so the frequency is rounded), ``settle + fit`` cycles,
-    the commanded (option 1) and actual (option 2) positions recorded every servo cycle from
-    the wave generator's start, then the actual/commanded ratio fitted over the last periods.
-    """
-    import time as wall
+    Parameters
+    ----------
+    session : DeviceSession
+        A started session (servo on) with ``axis`` among its axes; every exchange goes through
+        its ``call``.
+    axis : str
+        The controller axis to sweep.
+    frequencies : tuple of float
+        Hz; each is rounded to a whole number of servo cycles per period.
+    amplitude : float
+        Peak to peak, device units, around the axis' current position (which must leave it
+        inside TMN?/TMX?).
+    settle_periods, fit_periods : int
+        Periods left to settle, and fitted, per frequency.
+    timeout : float
+        s per frequency for the wave output and the recorder readout.
 
-    servo = float(device.qSPA(axis, SERVO_UPDATE_TIME)[axis][SERVO_UPDATE_TIME])
-    centre = float(device.qPOS(axis)[axis])
+    Per frequency: a SIN_P wave table of one period, ``settle + fit`` cycles, the commanded
+    (option 1) and actual (option 2) positions recorded every servo cycle from the wave
+    generator's start, then the actual/commanded ratio fitted over the last periods.
+
+    Raises
+    ------
+    ValueError
+        The sweep would leave the travel.
+    BridgeError
+        The controller failed or went silent (``LinkLost``, ``DeviceError``).
+    """
+    device = session.device
+    servo = float(session.call("SPA?", device.qSPA, axis, SERVO_UPDATE_TIME)[axis][
+        SERVO_UPDATE_TIME])
+    centre = float(session.call("POS?", device.qPOS, axis)[axis])
+    _check_sweep_travel(session, axis, centre, amplitude)
     measured_f, response = [], []
     for frequency in frequencies:
         points = max(int(round(1.0 / (frequency * servo))), 4)
-        cycles = settle_periods + fit_periods
-        device.WAV_SIN_P(table=1, firstpoint=1, numpoints=points, append="X",
-                         center=points // 2, amplitude=amplitude,
-                         offset=centre - amplitude / 2, seglength=points)
-        device.WSL(1, 1)
-        device.WGC(1, cycles)
-        device.WTR(1, 1, 0)
-        device.RTR(1)
-        device.DRC([1, 2], [axis, axis], [1, 2])
-        device.DRT(0, 9, 0)
-        device.WGO(1, 1)
-        deadline = wall.monotonic() + timeout
-        wall.sleep(points * cycles * servo)
-        while device.qWGO(1)[1] and wall.monotonic() < deadline:
-            wall.sleep(0.01)
-        n = points * cycles
-        device.qDRR([1, 2], 1, n)
-        while device.bufstate is not True and wall.monotonic() < deadline:
-            wall.sleep(0.01)
-        if device.bufstate is not True:
-            raise TimeoutError(f"data recorder: {n} samples not read within {timeout:g} s")
-        commanded, actual = (np.asarray(column, float) for column in device.bufdata[:2])
+        n = points * (settle_periods + fit_periods)
+        commanded, actual = _record_sine(session, axis, points, n, centre, amplitude, servo,
+                                         timeout)
         t = servo * np.arange(n)
         keep = t >= settle_periods * points * servo
         f_actual = 1.0 / (points * servo)
         measured_f.append(f_actual)
         response.append(sine_response(t[keep], commanded[keep], actual[keep], f_actual))
-        device.MOV(axis, centre)
+        session.call("MOV", device.MOV, axis, centre)
     return FrequencyResponse(np.array(measured_f), np.array(response))
+
+
+def _check_sweep_travel(session: DeviceSession, axis: str, centre: float,
+                        amplitude: float) -> None:
+    low, high = session.travel()[axis]
+    if not (amplitude > 0 and low <= centre - amplitude / 2 and centre + amplitude / 2 <= high):
+        raise ValueError(f"freqresp amplitude {amplitude:g} (peak to peak, device units) around "
+                         f"axis {axis} at {centre:g} must stay inside its travel "
+                         f"[{low:g}, {high:g}]")
+
+
+def _record_sine(session: DeviceSession, axis: str, points: int, n: int, centre: float,
+                 amplitude: float, servo: float, timeout: float) -> tuple[np.ndarray, ...]:
+    """Output ``n`` samples of a one-period SIN_P wave and read the commanded and actual
+    positions back (device units)."""
+    device = session.device
+    session.call("WAV", device.WAV_SIN_P, table=1, firstpoint=1, numpoints=points, append="X",
+                 center=points // 2, amplitude=amplitude, offset=centre - amplitude / 2,
+                 seglength=points)
+    session.call("wave generator set-up", _set_up_recording, device, axis,
+                 n // points)
+    deadline = time.monotonic() + timeout
+    time.sleep(n * servo)
+    while session.call("WGO?", device.qWGO, 1)[1]:
+        if time.monotonic() > deadline:
+            raise DeviceError(f"the wave generator still runs after {timeout:g} s")
+        time.sleep(0.01)
+    session.call("DRR?", device.qDRR, [1, 2], 1, n)
+    while session.call("DRR? readout", lambda: device.bufstate) is not True:
+        if time.monotonic() > deadline:
+            raise DeviceError(f"data recorder: {n} samples not read within {timeout:g} s")
+        time.sleep(0.01)
+    return tuple(np.asarray(column, float) for column in device.bufdata[:2])
+
+
+def _set_up_recording(device: object, axis: str, cycles: int) -> None:
+    device.WSL(1, 1)
+    device.WGC(1, cycles)
+    device.WTR(1, 1, 0)
+    device.RTR(1)
+    device.DRC([1, 2], [axis, axis], [1, 2])
+    device.DRT(0, 9, 0)
+    device.WGO(1, 1)
 
 
 def write_frequency_response(out_dir: Path, measured: FrequencyResponse, model: FittedModel,
                              frame_rate: float = 25.0, source: str = "fmu") -> dict:
     """``freqresp.json`` (bandwidths, errors, fit, margins), ``freqresp.csv`` and ``bode.png``."""
-    from cosim.plots import bode_plot
-    from cosim.results import environment_info, write_csv, write_json
+    from hardware_bridge.output import bode_plot, environment_info, write_csv, write_json
 
     comparison = compare(measured, model)
     fitted = FittedModel(**comparison["fitted_model"])
@@ -283,30 +336,34 @@ def write_frequency_response(out_dir: Path, measured: FrequencyResponse, model: 
 
 
 def measure_on_controller(fmu_path: Path, parameters: Mapping[str, object],
-                          address: tuple[str, int] | None, axis: str = "1",
+                          address: Address | str | tuple[str, int] | None, axis: str = "1",
                           unit_scale: float = 1e-6,
                           frequencies: tuple[float, ...] = (20.0, 50.0, 100.0, 200.0, 400.0,
                                                             600.0, 800.0, 1000.0, 1250.0,
                                                             1600.0, 2000.0),
-                          amplitude: float = 1e-3) -> FrequencyResponse:
-    """Sweep a controller's axis through pipython: a real E-727 at ``address``, or (None) a
-    virtual E-727 started for the purpose with the FMU and ``parameters``. ``amplitude``
-    in rad, peak to peak."""
+                          amplitude: float = 1e-3,
+                          log: Callable[[str], None] | None = None) -> FrequencyResponse:
+    """Sweep a controller's axis in one guarded ``DeviceSession``: a real E-727 at ``address``
+    (``HOST:PORT``, ``usb:SERIAL``, ``rs232:PORT:BAUD``), or (None) a virtual E-727 started for
+    the purpose with the FMU and ``parameters``. ``amplitude`` in rad, peak to peak. The
+    mirror is stopped (``#24``) and the device released on every exit path."""
     from hardware_bridge.emulator_process import emulator_process
-    from hardware_bridge.s334 import connect_tcp, release_device
+    from hardware_bridge.s334 import unit_name
+    from hardware_bridge.session import DeviceSession
 
+    if isinstance(address, tuple):
+        address = Address("tcp", host=address[0], port=int(address[1]))
+    elif isinstance(address, str):
+        address = parse_address(address, "freqresp --target")
     context = (emulator_process(fmu_path, (axis, "2" if axis != "2" else "1"), unit_scale,
                                 parameters) if address is None else _fixed(address))
-    with context as (host, port):
-        device = connect_tcp(host, port)
-        try:
-            device.SVO(axis, True)
-            return measure_device(device, axis, frequencies, amplitude / unit_scale)
-        finally:
-            device.StopAll(noraise=True)
-            release_device(device)
+    with context as target:
+        if isinstance(target, tuple):
+            target = Address("tcp", host=target[0], port=int(target[1]))
+        with DeviceSession.open(target, [axis], unit=unit_name(unit_scale), log=log) as session:
+            return measure_device(session, axis, frequencies, amplitude / unit_scale)
 
 
 @contextlib.contextmanager
-def _fixed(address: tuple[str, int]):
+def _fixed(address: Address) -> Iterator[Address]:
     yield address

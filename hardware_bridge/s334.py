@@ -94,10 +94,13 @@ class LoopTiming:
                 "deadline_misses": self.misses, "steps": len(self.periods)}
 
     def trace(self) -> dict[str, np.ndarray]:
-        """Per step: ``period_s`` and ``late_s`` (the first step has no period)."""
-        return {"period_s": np.array(self.periods, float),
-                "late_s": np.array(self.lateness[-len(self.periods):] if self.periods else [],
-                                   float)}
+        """Per paced step: ``period_s`` since the step before (NaN for the first) and
+        ``late_s``, how late it arrived at its deadline (0: in time), both in s."""
+        late = np.array(self.lateness, float)
+        period = np.full(len(late), np.nan)
+        if len(self.periods):
+            period[len(late) - len(self.periods):] = self.periods
+        return {"period_s": period, "late_s": late}
 
 
 class S334Bridge:

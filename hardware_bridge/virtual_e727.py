@@ -466,7 +466,7 @@ class E727Session:
 
     def _dispatch(self, name: str, args: list[str]) -> list[str] | None:
         handler = self._commands.get(name)
-        if name in ("STP", "\x18"):
+        if name in ("STP", "\x18", "ERR?"):
             return handler(args)  # a stop always works, even on a shut-down device
         if self.device.closed:
             raise GCSCommandError(2, "the virtual E-727 is shut down")

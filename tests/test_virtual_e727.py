@@ -7,13 +7,16 @@ FMU, stepped by hand once per servo cycle, for the actual-position record.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import random
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +26,7 @@ from pipython.pidevice.interfaces.pisocket import PISocket
 
 from fmu.loading import FmuBlock
 from hardware_bridge.gcs_server import CommandFramer, GCSServer
+from hardware_bridge.session import connect_tcp, release_device
 from hardware_bridge.virtual_e727 import (
     RECORD_SAMPLES,
     RECORD_TABLES,
@@ -387,6 +391,159 @@ def test_cli_emulator_serves_until_sigterm(fmu_dir: Path, mirror_fmu: Path):
     assert not math.isnan(float(port))
 
 
+# ---- hardening (issue 11): the device loop survives any command, every query is answered,
+# numbers are parsed as GCS does, idle clients cannot lock others out ----
+
+@contextlib.contextmanager
+def _session(address: tuple[str, int]) -> Iterator[GCSDevice]:
+    """pipython through the bridge's guarded connect (immune to the class-level callbacks of
+    devices that earlier tests left to the garbage collector), released on exit."""
+    device = connect_tcp(*address)
+    try:
+        yield device
+    finally:
+        release_device(device)
+
+
+def _lines(address: tuple[str, int], payload: bytes) -> list[bytes]:
+    """The answer lines to ``payload`` + ``ERR?`` (the last line is the ERR? answer)."""
+    return _raw(address, payload).split(b"\n")[:-1]
+
+
+def _stops_work(address: tuple[str, int]) -> None:
+    assert _lines(address, b"\x18") == [b"10"]  # #24
+    assert _lines(address, b"STP") == [b"10"]
+    with _session(address) as e727:
+        assert e727.qIDN().startswith("(c)2026 lasersteer virtual E-727")
+        assert _code(e727.StopAll) == 10 and _code(e727.STP) == 10
+
+
+def test_a_huge_wave_table_rate_is_refused_and_the_loop_survives(server: VirtualE727Server):
+    """The reproduced sequence that killed the simulation thread (OverflowError)."""
+    address, zeros = server.address, b"0" * 400
+    assert _lines(address, b"SVO 1 1") == [b"0"]
+    assert _lines(address, b"WAV 6 X SIN_P 100 1000 0 100 0 50") == [b"0"]
+    assert _lines(address, b"WTR 1 1" + zeros + b" 1") == [b"17"]
+    assert _lines(address, b"WSL 1 6") == [b"0"]
+    assert _lines(address, b"WGO 1 1") == [b"0"]  # at the rate it had: 1
+    start = server.device.time
+    time.sleep(0.2)
+    assert server.device._thread.is_alive() and server.device.faults == 0
+    assert server.device.time - start == pytest.approx(0.2, abs=0.1)  # still in real time
+    assert _lines(address, b"WGO? 1") == [b"1=1", b"0"]
+    _stops_work(address)
+    assert _lines(address, b"WGO? 1") == [b"1=0", b"0"]  # #24 stopped the generator
+
+
+def test_a_failing_simulation_step_is_survived_and_reported(server: VirtualE727Server):
+    """Whatever fails inside a simulation step: logged, counted, the motion held, every client
+    told once (error 555), and the device goes on serving, stops included."""
+    address, device = server.address, server.device
+    with _session(address) as e727:
+        e727.SVO("1", True)
+        e727.WAV_SIN_P(table=1, firstpoint=0, numpoints=100, append="X", center=50,
+                       amplitude=100.0, offset=0.0, seglength=100)
+        e727.WSL(1, 1)
+        e727.WGO(1, 1)
+        with device.lock:  # a bug in the wave generator, from the next servo cycle on
+            device.generators[0].value = lambda cycle: 1 / 0
+        deadline = time.monotonic() + 2
+        while device.faults == 0 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert device.faults >= 1 and device._thread.is_alive()
+        assert _code(e727.qWGO, 1) == 555  # told (pipython's ERR? after the command) once
+        assert e727.qWGO(1) == {1: 0}  # the generator was stopped, not left half-run
+        assert e727.qERR() == 0
+        e727.MOV("1", 50.0)  # and it goes on
+        assert e727.qMOV("1") == {"1": 50.0}
+    _stops_work(address)
+
+
+def test_failing_queries_with_arguments_are_answered(server: VirtualE727Server,
+                                                     monkeypatch: pytest.MonkeyPatch):
+    """A query that fails still answers a line (then ERR? has the code), whatever its
+    arguments: pipython would otherwise wait 7 s for nothing."""
+    address = server.address
+    assert _lines(address, b"RTR 1" + b"0" * 400) == [b"17"]
+    assert _lines(address, b"DRT 1 4 0") == [b"0"]  # record now, at the rate it had (1)
+    time.sleep(0.01)
+    drr = _lines(address, b"DRR? 1 1 1")
+    assert drr[-2] != b"" and b"# END_HEADER " in drr and drr[-1] == b"0"
+    assert _lines(address, b"DRR? 1 99999999 1") == [b"", b"17"]
+    assert _lines(address, b"POS? 7") == [b"", b"15"]
+    assert _lines(address, b"SPA? 1 0x0E000200 2") == [b"", b"1"]
+    assert _lines(address, b"\x04") == [b"", b"2"]  # a byte query it does not know
+    from hardware_bridge.virtual_e727 import E727Session
+
+    monkeypatch.setattr(E727Session, "_pos_query", lambda self, args: 1 / 0)
+    assert _lines(address, b"POS? 1 2") == [b"", b"555"]  # a device bug: answered, reported
+    with _session(address) as e727:
+        assert _code(e727.qPOS, ["1", "2"]) == 555
+
+
+@pytest.mark.parametrize(("command", "code"), [
+    ("MOV 1 1_000", 1), ("MOV 1 inf", 1), ("MOV 1 nan", 1), ("MOV 1 0x10", 1),
+    ("MOV 1 1\u00b2", 1), ("MOV 1 1e", 1), ("MOV 1 1e309", 17), ("MOV 1 -1e309", 17),
+    ("MOV 1 1e308", 7), ("VEL 1 1e308", 17), ("VEL 1 0", 17), ("VEL 1 1e9", 0),
+    ("VEL 1 1.000001e9", 17), ("MOV 1 +.5", 0), ("MOV 1 -2.", 0), ("MOV 1 1.5E3", 0),
+    ("WGC 1 99999999999", 17), ("WGC 1 1_0", 1), ("WTR 1 65536 0", 17), ("WTR 1 65535 0", 0),
+    ("RTR 0", 17), ("RTR 1" + "0" * 5000, 17), ("SPA? 1 0x1" + "0" * 40, 17),
+    ("WAV 1 X SIN_P 100 1e300 0 100 0 50", 17), ("WAV 1 X SIN_P 100 50 0 101 0 50", 17),
+    ("DRT 1 4 nan", 1), ("DRR? 0 1 1", 17)])
+def test_numbers_are_parsed_as_gcs_does(e727: GCSDevice, command: str, code: int):
+    """Plain decimal with an optional exponent, or 0x hex integers: no Python float syntax
+    (``_``, inf, nan, other digits); values outside a field's range are error 17 (7 for a
+    position outside the travel), and a refused command changes nothing."""
+    e727.SVO("1", True)
+    before = (e727.qMOV("1"), e727.qVEL("1"))
+    e727.errcheck = False
+    (e727.read if command.split()[0].endswith("?") else e727.send)(command)
+    assert e727.qERR() == code, command
+    if code:
+        assert (e727.qMOV("1"), e727.qVEL("1")) == before
+
+
+def test_idle_clients_cannot_lock_others_out(mirror_fmu: Path):
+    """Clients that connect and say nothing hold every slot: a newcomer is served once the
+    longest idle one has been idle for ``idle_eviction``; a session in use keeps its slot."""
+    with VirtualE727Server(fmu_path=mirror_fmu, idle_eviction=0.3) as server:
+        active, errors, done = connect_tcp(*server.address), [], threading.Event()
+
+        def poll() -> None:  # a session in use: a query every 50 ms
+            while not done.wait(0.05):
+                try:
+                    active.qPOS("1")
+                except Exception as error:  # noqa: BLE001 - the test reports it
+                    errors.append(error)
+
+        poller = threading.Thread(target=poll)
+        poller.start()
+        idle = [socket.create_connection(server.address, timeout=2) for _ in range(7)]
+        try:
+            start = time.monotonic()
+            for _ in range(3):  # each newcomer takes the slot of an idle client
+                with _session(server.address) as newcomer:
+                    assert newcomer.qIDN().startswith("(c)2026 lasersteer")
+            assert time.monotonic() - start < 5.0
+            assert server.server.evicted >= 1
+        finally:
+            done.set()
+            poller.join()
+            for conn in idle:
+                conn.close()
+        assert errors == [] and active.qERR() == 0
+        release_device(active)
+
+
+def test_a_stop_always_works_on_a_closed_device(mirror_fmu: Path):
+    device = VirtualE727(mirror_fmu)
+    session = device.session()
+    device.close()
+    assert session.execute("\x18") is None and session.execute("ERR?") == ["10"]
+    assert session.execute("STP") is None and session.execute("ERR?") == ["10"]
+    assert session.execute("POS?") == [""] and session.execute("ERR?") == ["2"]
+
+
 def test_pipython_datarecorder_reads_a_step(e727: GCSDevice):
     """pipython's own Datarecorder finds servo time and memory through SPA? and reads DRR?."""
     from pipython import datarectools
@@ -407,3 +564,4 @@ def test_pipython_datarecorder_reads_a_step(e727: GCSDevice):
     assert commanded == [100.0] * 200
     assert actual[0] == pytest.approx(0.0, abs=0.5) and actual[-1] == pytest.approx(100.0, abs=2)
     assert _code(e727.SPA, "1", 0x0E000200, 1e-4) == 64
+
