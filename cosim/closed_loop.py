@@ -182,7 +182,7 @@ def _ended_early(mirror: Block, error: BaseException, time: float) -> tuple[str,
         return error.status, str(error)
     stop = getattr(mirror, "safe_stop", None)
     report = stop("Ctrl-C") if stop is not None else None
-    return "interrupted", (f"interrupted (Ctrl-C) at t = {time:.3f} s"
+    return "interrupted", (f"Ctrl-C at t = {time:.3f} s"
                            + (f"; {report}" if report is not None else ""))
 
 

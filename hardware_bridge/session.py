@@ -112,8 +112,11 @@ class GuardedSocket(PISocket):
             self._connected = False
 
 
-def connect_tcp(host: str, port: int, connect_timeout: float = CONNECT_TIMEOUT) -> GCSDevice:
-    """A pipython GCSDevice over TCP (``GuardedSocket``, no native library)."""
+def connect_tcp(host: str, port: int, connect_timeout: float = CONNECT_TIMEOUT,
+                answer_timeout: float = ANSWER_TIMEOUT) -> GCSDevice:
+    """A pipython GCSDevice over TCP (``GuardedSocket``, no native library); ``connect_timeout``
+    (s) to open the connection, ``answer_timeout`` (s) for each answer, pipython's first
+    (``CSV?``) included."""
     # pipython tells every device ever made in this process about each new connection (a
     # class-level list); a device that was dropped without release_device() then fails on
     # its closed socket inside our connect. Keep them out of this connection's notice.
@@ -123,15 +126,22 @@ def connect_tcp(host: str, port: int, connect_timeout: float = CONNECT_TIMEOUT) 
         gateway = GuardedSocket(host, port, connect_timeout)
     finally:
         PIGateway._connection_status_changed_callbacks[:0] = others
-    return GCSDevice(gateway=gateway)
+    gateway.settimeout(int(answer_timeout * 1000))
+    try:
+        return GCSDevice(gateway=gateway)
+    except BaseException:
+        gateway.close()
+        raise
 
 
-def connect(address: str | Address, connect_timeout: float = CONNECT_TIMEOUT) -> GCSDevice:
+def connect(address: str | Address, connect_timeout: float = CONNECT_TIMEOUT,
+            answer_timeout: float = ANSWER_TIMEOUT) -> GCSDevice:
     """A connected pipython GCSDevice: TCP through ``GuardedSocket``; ``usb:`` and ``rs232:``
-    through PI's native GCS library where it is installed (pipython's ``GCSDevice("E-727")``)."""
+    through PI's native GCS library where it is installed (pipython's ``GCSDevice("E-727")``).
+    Timeouts in s."""
     address = parse_address(address) if isinstance(address, str) else address
     if address.kind == "tcp":
-        return connect_tcp(address.host, address.port, connect_timeout)
+        return connect_tcp(address.host, address.port, connect_timeout, answer_timeout)
     device = GCSDevice("E-727")
     if address.kind == "usb":
         device.ConnectUSB(serialnum=address.serial)
@@ -235,6 +245,7 @@ class DeviceSession:
         self.device = device
         self.axes = [str(a) for a in axes]
         self.unit = unit
+        self.answer_timeout = answer_timeout
         self.lock = threading.RLock()
         self.identity = ""
         self.found: FoundState | None = None
@@ -264,7 +275,8 @@ class DeviceSession:
         """
         where = str(target) if isinstance(target, str | Address) else "the controller"
         try:
-            device = target() if callable(target) else connect(target)
+            device = target() if callable(target) else connect(target,
+                                                               answer_timeout=answer_timeout)
         except (OSError, GCSError) as error:
             raise LinkLost(f"cannot connect to {where}: {_describe(error)}") from error
         session = cls(device, axes, answer_timeout=answer_timeout, unit=unit, log=log)
@@ -367,7 +379,7 @@ class DeviceSession:
             try:
                 return function(*args, **kwargs)
             except GCSError as error:
-                raise _typed(what, error) from error
+                raise _typed(what, error, self.answer_timeout) from error
             except OSError as error:
                 raise LinkLost(f"{what}: {_describe(error)}") from error
             except (ValueError, IndexError, KeyError) as error:
@@ -410,13 +422,25 @@ class DeviceSession:
             try:
                 if inner is None or inner.acquire(timeout=LOCK_WAIT):
                     try:
-                        return self._stop_in_session(messages)
+                        result = self._stop_in_session(messages)
                     finally:
                         if inner is not None:
                             inner.release()
+                    return self._or_on_second_connection(result, messages.interface)
             finally:
                 self.lock.release()
         return self._stop_beside_session(messages.interface)
+
+    @staticmethod
+    def _or_on_second_connection(result: tuple[bool, bool, str],
+                                 interface: Any) -> tuple[bool, bool, str]:
+        """An unconfirmed stop on the session's connection, tried again on a second one (the
+        session's socket may be dead while the controller is not)."""
+        sent, confirmed, detail = result
+        if confirmed or not isinstance(interface, GuardedSocket):
+            return result
+        sent2, confirmed2, detail2 = _stop_on_second_connection(*interface.address)
+        return sent or sent2, confirmed2, f"{detail}; {detail2}"
 
     def _stop_in_session(self, messages: Any) -> tuple[bool, bool, str]:
         """#24 then ERR? on the session's connection (the lock is ours)."""
@@ -431,9 +455,12 @@ class DeviceSession:
                 return False, False, _describe(error)
             try:
                 code = int(self.device.qERR())
+            except GCSError as error:
+                if error.val == -7:
+                    return True, False, f"no answer to ERR? within {STOP_TIMEOUT:g} s"
+                return True, False, f"ERR? after it failed ({_describe(error)})"
             except Exception as error:  # noqa: BLE001 - reported
-                return True, False, f"no answer to ERR? within {STOP_TIMEOUT:g} s " \
-                                    f"({_describe(error)})"
+                return True, False, f"ERR? after it failed ({_describe(error)})"
             return True, True, f"ERR? answered {code}"
         finally:
             messages.timeout, messages.errcheck = timeout, errcheck
@@ -492,8 +519,11 @@ def _stop_on_second_connection(host: str, port: int) -> tuple[bool, bool, str]:
     return True, True, f"on a second connection, ERR? answered {answer}"
 
 
-def _typed(what: str, error: GCSError) -> BridgeError:
+def _typed(what: str, error: GCSError, timeout: float) -> BridgeError:
     code = int(error.val) if isinstance(error.val, int) else None
+    if code == -7:
+        return LinkLost(f"{what}: no answer from the controller within {timeout:g} s",
+                        code=code)
     if code in _LINK_CODES:
         return LinkLost(f"{what}: no usable answer from the controller ({error})", code=code)
     return DeviceError(f"{what}: the controller reports {error}", code=code)
