@@ -30,6 +30,9 @@ __all__ = ["RunResult", "run_closed_loop"]
 
 LOST_ERROR_MM = 5.0      # a run whose e_w exceeds this has failed (the paper's "X")
 SIDES = ("left", "right")
+# the frame columns of a run that ended before its first frame (HIL, gcs-hardening)
+_NO_FRAMES = {"time", *METRIC_KEYS, *(f"true_{s}_{c}" for s in SIDES for c in "uv"),
+              "spot_x", "spot_y", "spot_z"}
 
 
 @dataclass
@@ -206,7 +209,7 @@ def _reference(markers: np.ndarray, scene: Scene) -> dict[str, np.ndarray]:
 
 def _result(status: str, series: dict, frames: list[dict], events: dict, scene: Scene,
             settle_time: float) -> RunResult:
-    keys = sorted({k for f in frames for k in f} or {"time", *METRIC_KEYS})  # none: ended early
+    keys = sorted({k for f in frames for k in f} or _NO_FRAMES)  # HIL: ended before a frame
     table = {k: np.array([f.get(k, np.nan) for f in frames], float) for k in keys}
     spot = np.column_stack([series[f"target.spot_{a}"] for a in "xyz"])
     step_speed = np.linalg.norm(np.diff(spot, axis=0), axis=1) / np.diff(series["time"]) * 1e3

@@ -3,6 +3,8 @@ clamping, the safe stop, the frequency-response check, and the closed loop with 
 
 from __future__ import annotations
 
+import json
+import threading
 import time
 from pathlib import Path
 
@@ -12,6 +14,7 @@ import pytest
 pytest.importorskip("pipython")
 from cosim.hil import run_case  # noqa: E402
 from cosim.scenario import load_scenario  # noqa: E402
+from hardware_bridge.errors import LinkLost, LoopStalled  # noqa: E402
 from hardware_bridge.freqresp import (  # noqa: E402
     compare,
     measure_on_controller,
@@ -122,13 +125,14 @@ def test_real_e727_small_move(mirror_fmu: Path) -> None:
     """On the bench only: LASERSTEER_E727_ADDRESS=HOST:PORT pytest -m hardware."""
     import os
 
-    from cosim.hil import parse_address
+    from hardware_bridge.address import parse_address
+    from hardware_bridge.session import connect
 
     address = os.environ.get("LASERSTEER_E727_ADDRESS")
     if not address:
         pytest.skip("set LASERSTEER_E727_ADDRESS=HOST:PORT to run against a real E-727")
-    host, port = parse_address(address)
-    bridge = S334Bridge(lambda: connect_tcp(host, port), mirror_fmu, BridgeSettings())
+    target = parse_address(address, "LASERSTEER_E727_ADDRESS")
+    bridge = S334Bridge(lambda: connect(target), mirror_fmu, BridgeSettings(), log=print)
     try:
         bridge.enter_initialization(0.0, None)
         bridge.exit_initialization()
@@ -153,3 +157,195 @@ def test_freqresp_command_writes_its_figures(tmp_path: Path, fmu_dir: Path) -> N
     summary = json.loads((tmp_path / "freqresp.json").read_text())
     assert summary["bandwidth_hz"] == pytest.approx(summary["model_bandwidth_hz"], rel=0.01)
     assert (tmp_path / "bode.png").is_file() and (tmp_path / "freqresp.csv").is_file()
+
+
+# ---- hardening (issue 11): sessions start from any state, stops never wait on a stalled
+# query and say what they achieved, runs that end early keep their results ----
+
+def _recording_hold(server: VirtualE727Server) -> list[float]:
+    """Wall-clock times at which the virtual E-727 executed a stop (#24/STP)."""
+    stops: list[float] = []
+    original = server.device.hold
+    server.device.hold = lambda: (stops.append(time.monotonic()), original())[1]
+    return stops
+
+
+def _run_steps(bridge: S334Bridge, steps: int, h: float = 5e-3, start: int = 0) -> None:
+    for k in range(start, start + steps):
+        bridge.do_step(k * h, h)
+
+
+def test_sessions_start_from_whatever_the_last_one_left(emulator, mirror_fmu: Path) -> None:
+    """Error 10 unread, servo off on one axis, a crawling VEL and a wave generator running:
+    the bridge says what it found, sets everything, reaches its start and runs; then a second
+    session on the same controller does the same from what the first left."""
+    host, port = emulator.address
+    left = connect_tcp(host, port)
+    left.errcheck = False
+    left.SVO("1", True)
+    left.VEL(["1", "2"], [1e-3, 1e-3])  # urad/s: the start move would take years
+    left.StopAll()  # error 10, left unread
+    left.WAV_SIN_P(table=1, firstpoint=0, numpoints=200, append="X", center=100,
+                   amplitude=200.0, offset=-100.0, seglength=200)
+    left.WSL(1, 1)
+    left.WGO(1, 1)
+    for session in range(2):
+        lines: list[str] = []
+        factory = (lambda: left) if session == 0 else (lambda: connect_tcp(host, port))
+        bridge = S334Bridge(factory, mirror_fmu, BridgeSettings(safety_margin=0.0),
+                            log=lines.append)
+        try:
+            bridge.set({"target_a": 0.003, "target_b": -0.002, "velocity_a": 0.5,
+                        "velocity_b": 0.5})
+            bridge.enter_initialization(0.0, None)  # reaches the start within 5 s
+            bridge.exit_initialization()
+            _run_steps(bridge, 20)
+            np.testing.assert_allclose(bridge.reader(["angle_a", "angle_b"])(),
+                                       [0.003, -0.002], atol=2e-6)
+        finally:
+            bridge.close()
+        assert len(lines) == 1 and lines[0].startswith(f"mirror: E-727 at {host}:{port}: found: ")
+        assert lines[0].endswith("set: " + ("error cleared, wave generators stopped (#24), "
+                                            if session == 0 else "no error to clear, ")
+                                 + "servo on, VEL 500000 urad/s")
+    first, second = (bridge.stop_report, lines[0])
+    assert "found: no error, servo on, VEL 625000 urad/s" in second  # VEL the run left
+    assert first is not None and first.confirmed
+
+
+def test_a_first_session_reports_the_leftovers(emulator, mirror_fmu: Path) -> None:
+    host, port = emulator.address
+    left = connect_tcp(host, port)
+    left.errcheck = False
+    left.VEL(["1", "2"], [0.2, 0.2])
+    left.StopAll()
+    lines: list[str] = []
+    bridge = S334Bridge(lambda: left, mirror_fmu, log=lines.append)
+    try:
+        bridge.enter_initialization(0.0, None)
+    finally:
+        bridge.close()
+    assert lines == [f"mirror: E-727 at {host}:{port}: found: error 10 (Controller was "
+                     "stopped by command), servo off, VEL 0.2 urad/s; set: error cleared, "
+                     "servo on, VEL 500000 urad/s"]
+
+
+def test_watchdog_stop_goes_beside_a_stalled_query(emulator, mirror_fmu: Path) -> None:
+    """The controller freezes (its lock held for 1.5 s) while the bridge waits for POS?: the
+    watchdog's #24 leaves within its 0.3 s plus a check period, not after pipython's timeout,
+    is reported as not confirmed (nobody answers), is executed when the controller wakes, and
+    the run ends as 'watchdog' with the stop confirmed."""
+    host, port = emulator.address
+    stops, lines = _recording_hold(emulator), []
+    settings = BridgeSettings(watchdog=0.3, answer_timeout=3.0)
+    bridge = S334Bridge(lambda: connect_tcp(host, port), mirror_fmu, settings,
+                        log=lambda line: lines.append((time.monotonic(), line)))
+    frozen, thaw = threading.Event(), 1.5
+
+    def freeze() -> None:
+        with emulator.device.lock:
+            frozen.set()
+            time.sleep(thaw)
+
+    try:
+        bridge.enter_initialization(0.0, None)
+        bridge.exit_initialization()
+        _run_steps(bridge, 4)
+        stops.clear()
+        freezer = threading.Thread(target=freeze)
+        freezer.start()
+        frozen.wait()
+        start = time.monotonic()
+        with pytest.raises(LoopStalled) as raised:
+            _run_steps(bridge, 10, start=4)
+        freezer.join()
+    finally:
+        bridge.close()
+    (logged, watchdog_line), = [(t, line) for t, line in lines if "watchdog" in line]
+    assert logged - start < 0.3 + 0.075 + 0.6 < thaw  # #24 out and its check given up
+    assert "#24 sent but not confirmed (written beside a stalled exchange; second connection: "\
+           "no answer within 0.5 s" in watchdog_line
+    assert stops and stops[0] >= start + thaw - 0.05  # executed once the controller woke up
+    assert raised.value.status == "watchdog"
+    message = str(raised.value)
+    assert message.startswith("mirror: step at t = 0.020 s: the mirror was stopped (watchdog: "
+                              "no step for 0.3 s after t = 0.020 s)")
+    assert "stopped the mirror (#24 confirmed: ERR? answered 10" in message
+
+
+def test_a_lost_link_says_the_stop_was_not_delivered(mirror_fmu: Path) -> None:
+    server = VirtualE727Server("127.0.0.1", 0, fmu_path=mirror_fmu).start()
+    bridge = bridge_for(server, mirror_fmu)
+    try:
+        bridge.enter_initialization(0.0, None)
+        bridge.exit_initialization()
+        server.stop()
+        with pytest.raises(LinkLost) as raised:
+            for k in range(200):
+                bridge.set({"target_a": 1e-4 * k})
+                bridge.do_step(k * 1e-3, 1e-3)
+    finally:
+        bridge.close()
+    assert raised.value.status == "link_lost"
+    message = str(raised.value)
+    assert message.startswith("mirror: step at t = ")
+    assert "#24 not delivered (" in message and "second connection: ConnectionRefusedError" \
+        in message and message.endswith("the bridge has not stopped the mirror (a running "
+                                        "E-727 holds its last target)")
+
+
+class _FailingMirror:
+    """The MirrorS334 FMU, raising ``error`` at master step ``at`` (or, for ``at`` None, on the
+    first read of the angles: before any frame is recorded)."""
+
+    def __init__(self, block: object, error: BaseException, at: int | None):
+        self.block, self.error, self.at, self.steps = block, error, at, 0
+
+    def __getattr__(self, name: str) -> object:
+        return getattr(self.block, name)
+
+    def do_step(self, t: float, h: float) -> None:
+        self.steps += 1
+        if self.steps == self.at:
+            raise self.error
+        self.block.do_step(t, h)
+
+    def reader(self, names):
+        read = self.block.reader(names)
+        if self.at is None and list(names) == ["angle_a", "angle_b"]:
+            def failing():
+                raise self.error
+            return failing
+        return read
+
+
+@pytest.mark.parametrize(("error", "at", "status"), [
+    (LinkLost("mirror: step at t = 0.095 s: POS?: ConnectionResetError"), 20, "link_lost"),
+    (KeyboardInterrupt(), 30, "interrupted"),
+    (LoopStalled("mirror: the mirror was stopped (watchdog)"), 12, "watchdog"),
+    (KeyboardInterrupt(), None, "interrupted")])
+def test_a_run_ended_early_keeps_its_results(fmu_paths: dict[str, Path], tmp_path: Path,
+                                              error: BaseException, at: int | None,
+                                              status: str) -> None:
+    from cosim.closed_loop import run_closed_loop
+    from cosim.runner import write_case
+    from fmu.loading import FmuBlock
+
+    scenario = load_scenario("paper-static-helix", {"scenario.duration": 1.0})
+    result = run_closed_loop(scenario, fmu_paths, mirror=lambda scene: _FailingMirror(
+        FmuBlock(fmu_paths["MirrorS334"], "mirror", scene.parameters["mirror"]), error, at))
+    assert result.status == status
+    expected = str(error) if status != "interrupted" else \
+        f"Ctrl-C at t = {0.005 * (at - 1) if at else 0:.3f} s"
+    assert result.message == expected
+    assert len(result.series["time"]) == (at or 1)  # the steps done, plus the initial sample
+    summary = write_case(result, scenario, tmp_path)
+    written = json.loads((tmp_path / "summary.json").read_text())
+    assert written["status"] == status and written["message"] == expected
+    if at:
+        assert len(result.frames["time"]) == (at - 1) // 8 + 1  # a 25 fps frame: 8 steps
+        assert written["metrics"]["e_w_mm"]["rms"] == summary["metrics"]["e_w_mm"]["rms"] > 0
+    else:  # nothing to measure: NaN, written as null
+        assert len(result.frames["time"]) == 0 and written["metrics"]["e_w_mm"]["rms"] is None
+    for name in ("timeseries.csv", "frames.csv", "paths.png", "errors.png"):
+        assert (tmp_path / name).is_file()
