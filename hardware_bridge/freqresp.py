@@ -346,9 +346,11 @@ def measure_on_controller(fmu_path: Path, parameters: Mapping[str, object],
     """Sweep a controller's axis in one guarded ``DeviceSession``: a real E-727 at ``address``
     (``HOST:PORT``, ``usb:SERIAL``, ``rs232:PORT:BAUD``), or (None) a virtual E-727 started for
     the purpose with the FMU and ``parameters``. ``amplitude`` in rad, peak to peak. The
-    mirror is stopped (``#24``) and the device released on every exit path."""
+    session sets servo on and ``VEL`` (10 rad/s) whatever an earlier one left; the mirror is
+    stopped (``#24``) and the device released on every exit path; ``log`` gets the line saying
+    what the session found."""
     from hardware_bridge.emulator_process import emulator_process
-    from hardware_bridge.s334 import unit_name
+    from hardware_bridge.s334 import BridgeSettings, unit_name
     from hardware_bridge.session import DeviceSession
 
     if isinstance(address, tuple):
@@ -360,7 +362,11 @@ def measure_on_controller(fmu_path: Path, parameters: Mapping[str, object],
     with context as target:
         if isinstance(target, tuple):
             target = Address("tcp", host=target[0], port=int(target[1]))
-        with DeviceSession.open(target, [axis], unit=unit_name(unit_scale), log=log) as session:
+        # VEL explicitly (an earlier session may have left a crawl): the bridge's highest, so
+        # that the slew limit stays out of the measured response
+        velocity = BridgeSettings().max_velocity / unit_scale
+        with DeviceSession.open(target, [axis], velocity=velocity, unit=unit_name(unit_scale),
+                                log=log) as session:
             return measure_device(session, axis, frequencies, amplitude / unit_scale)
 
 

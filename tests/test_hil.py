@@ -21,6 +21,7 @@ from hardware_bridge.freqresp import (  # noqa: E402
     model_transfer_function,
 )
 from hardware_bridge.s334 import BridgeError, BridgeSettings, S334Bridge, connect_tcp  # noqa: E402
+from hardware_bridge.session import release_device  # noqa: E402
 from hardware_bridge.virtual_e727 import VirtualE727Server  # noqa: E402
 
 
@@ -349,3 +350,35 @@ def test_a_run_ended_early_keeps_its_results(fmu_paths: dict[str, Path], tmp_pat
         assert len(result.frames["time"]) == 0 and written["metrics"]["e_w_mm"]["rms"] is None
     for name in ("timeseries.csv", "frames.csv", "paths.png", "errors.png"):
         assert (tmp_path / name).is_file()
+
+
+def test_freqresp_on_a_device_starts_clean_and_always_stops(emulator, mirror_fmu: Path) -> None:
+    """freqresp through the same guarded session as the bridge: it reports the state it found,
+    sets the servo, and stops and releases the device on success and on error alike."""
+    host, port = emulator.address
+    left = connect_tcp(host, port)  # another client, leaving a crawling VEL
+    left.VEL("1", 1e-3)
+    stops, lines = _recording_hold(emulator), []
+    measured = measure_on_controller(mirror_fmu, {}, (host, port), frequencies=(100.0, 400.0),
+                                     log=lines.append)
+    np.testing.assert_allclose(np.abs(measured.response), 1.0, atol=0.1)  # 1 kHz mirror
+    assert lines == [f"E-727 at {host}:{port}: found: no error, servo off, VEL 0.001 urad/s; "
+                     "set: no error to clear, servo on, VEL 1e+07 urad/s"]
+    assert len(stops) == 1 and _open_connections(emulator) == 1  # only the other client
+    with pytest.raises(ValueError, match=r"^freqresp amplitude 60000 \(peak to peak, device "
+                                         r"units\) around axis 1 at .* must stay inside its "
+                                         r"travel \[-26000, 26000\]$"):
+        measure_on_controller(mirror_fmu, {}, f"{host}:{port}", amplitude=0.06)
+    assert len(stops) == 2 and _open_connections(emulator) == 1
+    release_device(left)
+
+
+def _open_connections(server: VirtualE727Server, timeout: float = 2.0) -> int:
+    """The server's connection count once it stops changing (closing takes a poll period)."""
+    deadline, count = time.monotonic() + timeout, -1
+    while time.monotonic() < deadline:
+        previous, count = count, len(server.server._connections)
+        if count == previous:
+            return count
+        time.sleep(0.25)
+    return count
