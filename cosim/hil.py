@@ -80,7 +80,6 @@ def _controller_address(scenario: Scenario, fmu_paths: dict[str, Path]) -> Itera
 def _bridge_factory(scenario: Scenario, fmu_paths: dict[str, Path],
                     address: Address) -> Callable[[Scene], object]:
     from hardware_bridge.s334 import BridgeSettings, S334Bridge
-    from hardware_bridge.session import connect
 
     hardware = scenario["hardware"]
     optics = {k: v for k, v in scenario["mirror"].items() if k in OPTICS}
@@ -88,8 +87,7 @@ def _bridge_factory(scenario: Scenario, fmu_paths: dict[str, Path],
                               safety_margin=hardware["safety_margin"], optics=optics)
 
     def make(scene: Scene) -> S334Bridge:
-        return S334Bridge(lambda: connect(address), fmu_paths["MirrorS334"], settings,
-                          log=report_line)
+        return S334Bridge(address, fmu_paths["MirrorS334"], settings, log=report_line)
 
     return make
 

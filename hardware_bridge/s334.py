@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from fmu.loading import FmuBlock
+from hardware_bridge.address import Address
 from hardware_bridge.errors import BridgeError, DeviceError, LinkLost, LoopStalled
 from hardware_bridge.session import (
     DeviceSession,
@@ -108,8 +109,9 @@ class S334Bridge:
 
     Parameters
     ----------
-    device_factory : callable
-        Returns a connected pipython GCSDevice (e.g. ``lambda: connect("HOST:PORT")``).
+    device_factory : callable, str or Address
+        The controller: its address (``HOST:PORT``, ``usb:SERIAL``, ``rs232:PORT:BAUD``), or a
+        callable returning a connected pipython GCSDevice (e.g. ``lambda: connect(...)``).
     optics_fmu : Path
         The MirrorS334 FMU, used (ideal) for the reflection optics.
     settings : BridgeSettings
@@ -118,7 +120,7 @@ class S334Bridge:
         Receives one-line reports: what the session found and set, watchdog stops.
     """
 
-    def __init__(self, device_factory: Callable[[], Any], optics_fmu: Path,
+    def __init__(self, device_factory: Callable[[], Any] | str | Address, optics_fmu: Path,
                  settings: BridgeSettings | None = None, instance_name: str = "mirror",
                  log: Callable[[str], None] | None = None):
         self.instance_name = instance_name
