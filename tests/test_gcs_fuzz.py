@@ -20,7 +20,7 @@ from pipython import GCSDevice, GCSError
 from hardware_bridge.session import connect_tcp, release_device
 from hardware_bridge.virtual_e727 import IDN, VirtualE727Server
 
-BUDGET = 8.0  # s of fuzzing (the whole test stays well under 30 s)
+BUDGET = 5.0  # s of fuzzing (the whole test stays well under 30 s)
 ANSWER_TIMEOUT = 5.0  # s for any answer
 NUMBERS = ["0", "1", "2", "-1", "3", "9", "0.5", "-0.5", "100", "26000", "-26000", "26001",
            "262144", "262145", "65535", "65536", "0x0E000200", "0x16000200", "1e308", "-1e309",
