@@ -16,12 +16,22 @@ STP WAV WAV? WSL WSL? WGC WGC? WTR WTR? WGO WGO? RTR RTR? TNR? DRC DRC? DRT DRT?
 the single bytes ``#5 #6 #7 #9 #24``. Error codes as the E-727: 1 syntax, 2 unknown command,
 3 command too long, 5 servo off, 7 out of limits, 10 stopped, 15 bad axis, 17 out of range,
 54 unknown parameter, 57/58 bad record table/option, 64 read-only parameter, 67 wave too large,
-73 wave generator active, 75 no wave selected, 77 not enough recorded data. A query that fails
-sets the error and answers an empty line (so that a client does not wait for its timeout). Each
-connection has its own error register. Parameters (``SPA?``/``HPA?``): 0x0E000200 servo update
-time, 0x07000000/0x07000001 range limits, 0x07000601 unit, 0x16000200 recorder points (262144),
-0x16000300 record tables sharing them (those with a ``DRC`` option); ``SPA`` answers 64
-(read-only). SPA items are axis names or the channel numbers 1 and 2.
+73 wave generator active, 75 no wave selected, 77 not enough recorded data, 555 unknown
+controller error (a fault of the emulation itself: logged, and reported once to every client).
+A query that fails, whatever its arguments, sets the error and answers an empty line (so that a
+client does not wait for its timeout). Each connection has its own error register.
+
+Numbers are parsed as GCS does: floats in plain decimal with an optional exponent (no ``_``,
+``inf``, ``nan`` or hex: error 1), integers in decimal or ``0x`` hex; a value outside its field's
+range is error 17 (e.g. ``VEL`` in (0, 1000 rad/s], wave table rates 1..65535, wave values
+within 10 x the travel), a position outside the travel error 7. The simulation thread survives
+any command: a step that fails stops the wave generators and the recorder and holds the mirror;
+``STP`` and ``#24`` always work (error 10), even on a device that is shut down.
+
+Parameters (``SPA?``/``HPA?``): 0x0E000200 servo update time, 0x07000000/0x07000001 range
+limits, 0x07000601 unit, 0x16000200 recorder points (262144), 0x16000300 record tables sharing
+them (those with a ``DRC`` option); ``SPA`` answers 64 (read-only). SPA items are axis names or
+the channel numbers 1 and 2.
 
 Example
 -------
