@@ -340,6 +340,8 @@ class S334Bridge:
         return self.stop_report
 
     def _watch(self) -> None:
+        """Stop the mirror once no step has ended for ``watchdog`` s past its deadline (from
+        the end of initialization on)."""
         limit = self.settings.watchdog
         while not self._closing.wait(limit / 4):
             if time.monotonic() - max(self._last_step, self._deadline) > limit:
