@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing
+import signal
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 
@@ -38,7 +39,10 @@ def emulator_process(fmu_path: Path, axes: tuple[str, str] = ("1", "2"), unit: f
 
 
 def _serve(conn: object, fmu_path: str, axes: tuple, unit: float, parameters: dict) -> None:
-    """Child process: serve until told to stop (or the parent goes away)."""
+    """Child process: serve until told to stop (or the parent goes away). A Ctrl-C in the
+    terminal reaches the whole process group: like a real controller, the emulator ignores it,
+    so that the bridge can still stop the mirror; the parent ends it through the pipe."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         from hardware_bridge.virtual_e727 import VirtualE727Server
 
