@@ -27,12 +27,17 @@ from cosim.metrics import (
 from cosim.plant import marker_count_of, open_plant, plant_connections
 from cosim.scenario import Scenario
 from cosim.scene import Scene, build_scene
+from hardware_bridge.errors import BridgeError
 
 __all__ = ["RunResult", "run_closed_loop"]
 
 LOST_ERROR_MM = 5.0      # a run whose e_w exceeds this has lost the path (the paper's "X")
 COMPLETE_COVERAGE = 0.99 # the share of the path a completed run followed in order
 SIDES = ("left", "right")
+# every frame record's columns, so that a run that ends before its first frame has them too
+_FRAME_COLUMNS = {"time", "path_sigma", "path_distance_mm", *METRIC_KEYS,
+                  *(f"true_{s}_{c}" for s in SIDES for c in "uv"), "spot_x", "spot_y",
+                  "spot_z"} - {"speed_mm_s"}
 
 
 @dataclass
@@ -42,10 +47,12 @@ class RunResult:
     ``status`` is ``completed`` only when the controller reached the end of the path having
     followed at least 99 % of it in order (``coverage``); otherwise ``incomplete`` (it reached
     the end but skipped part of the path), ``lost`` (e_w exceeded 5 mm) or ``timeout`` (the
-    duration ended first). ``reason`` says what happened in one line.
+    duration ended first); a hardware-in-the-loop run can also end early as ``interrupted``
+    (Ctrl-C), ``link_lost``, ``device_error`` or ``watchdog``. ``reason`` says what happened
+    in one line.
     """
 
-    status: str                              # completed | incomplete | lost | timeout
+    status: str                              # completed | incomplete | lost | timeout | ...
     series: dict[str, np.ndarray]            # per master step
     frames: dict[str, np.ndarray]            # per camera frame: errors and controller values
     metrics: dict[str, dict[str, float]]
@@ -59,6 +66,8 @@ class RunResult:
     loop_timing: dict[str, float] = field(default_factory=dict)
     coverage: float = 0.0                    # share of the path followed in order (0..1)
     reason: str = ""
+    message: str = ""                        # why a run ended early (HIL), one line
+    loop_trace: dict[str, np.ndarray] = field(default_factory=dict)  # HIL: period_s, late_s
 
 
 class _FrameReader:
@@ -137,23 +146,39 @@ def _run(scenario: Scenario, scene: Scene, master: CoSimulation,
     loop = _FrameLoop(scenario, scene, blocks)
     steps_per_frame = round(scene.frame_period / settings["step_size"])
     delay_steps = round(settings["loop_delay"] / settings["step_size"])
-    outcome = "timeout"
-    for k in range(round(settings["duration"] / settings["step_size"])):
-        if k % steps_per_frame == 0:
-            outcome = loop.frame(master.time, k + delay_steps)
-            if outcome != "running":
-                break
-            if progress:
-                progress(master.time)
-        loop.apply_commands(k)
-        master.step()
-    else:
-        outcome = "timeout"
-    result = _result(outcome, recorder.table(), loop, scene, scenario)
+    outcome, message = "timeout", ""
+    try:  # Ctrl-C or a bridge error (HIL) ends the run with what it recorded
+        for k in range(round(settings["duration"] / settings["step_size"])):
+            if k % steps_per_frame == 0:
+                outcome = loop.frame(master.time, k + delay_steps)
+                if outcome != "running":
+                    break
+                if progress:
+                    progress(master.time)
+            loop.apply_commands(k)
+            master.step()
+        else:
+            outcome = "timeout"
+    except (KeyboardInterrupt, BridgeError) as error:
+        outcome, message = _ended_early(blocks["mirror"], error, master.time)
+    result = _result(outcome, recorder.table(), loop, scene, scenario, message)
     timing = getattr(blocks["mirror"], "timing", None)
     if timing is not None:
         result.loop_timing = timing.summary(settings["step_size"])
+        result.loop_trace = timing.trace()
     return result
+
+
+def _ended_early(mirror: Block, error: BaseException, time: float) -> tuple[str, str]:
+    """(status, one-line reason) of a run ended by Ctrl-C or a bridge error. The bridge stopped
+    the mirror on its own errors; on Ctrl-C it is stopped here (a block without ``safe_stop``,
+    the FMU, has nothing to stop)."""
+    if isinstance(error, BridgeError):
+        return error.status, str(error)
+    stop = getattr(mirror, "safe_stop", None)
+    report = stop("Ctrl-C") if stop is not None else None
+    return "interrupted", (f"Ctrl-C at t = {time:.3f} s"
+                           + (f"; {report}" if report is not None else ""))
 
 
 class _FrameLoop:
@@ -232,7 +257,7 @@ def _reference(markers: np.ndarray, scene: Scene) -> dict[str, np.ndarray]:
 
 
 def _result(outcome: str, series: dict, loop: _FrameLoop, scene: Scene,
-            scenario: Scenario) -> RunResult:
+            scenario: Scenario, message: str = "") -> RunResult:
     settings = scenario["scenario"]
     table = _frame_table(loop.frames, series, scene)
     whole, converged = summarize(table, table["time"], settings["settle_time"])
@@ -244,14 +269,15 @@ def _result(outcome: str, series: dict, loop: _FrameLoop, scene: Scene,
         coverage = path_coverage(sigmas, distances, loop.references["first"]["world"],
                                  settings["coverage_tolerance_mm"], loop.window)
     status, reason = _status(outcome, coverage, table, loop.events, settings)
+    if message:  # ended early: the bridge's or Ctrl-C's reason
+        reason = f"{message}; {followed_share(coverage)}"
     return RunResult(status, series, table, whole, converged, loop.events, scene,
-                     loop.references, coverage=coverage, reason=reason)
+                     loop.references, coverage=coverage, reason=reason, message=message)
 
 
 def _frame_table(frames: list[dict], series: dict, scene: Scene) -> dict[str, np.ndarray]:
     """The frame records as columns, with the spot's speed on the surface over each frame."""
-    keys = sorted({k for f in frames for k in f} | {"time", "path_sigma", "path_distance_mm",
-                                                     *METRIC_KEYS} - {"speed_mm_s"})
+    keys = sorted({k for f in frames for k in f} | _FRAME_COLUMNS)
     table = {k: np.array([f.get(k, np.nan) for f in frames], float) for k in keys}
     spot = np.column_stack([series[f"target.spot_{a}"] for a in "xyz"])
     step_speed = np.linalg.norm(np.diff(spot, axis=0), axis=1) / np.diff(series["time"]) * 1e3
@@ -263,10 +289,17 @@ def _frame_table(frames: list[dict], series: dict, scene: Scene) -> dict[str, np
     return table
 
 
+def followed_share(coverage: float) -> str:
+    return f"followed {coverage:.1%} of the path in order"
+
+
 def _status(outcome: str, coverage: float, table: dict, events: dict,
             settings: dict) -> tuple[str, str]:
-    """The run's status and a one-line reason (see ``RunResult``)."""
-    followed = f"followed {coverage:.1%} of the path in order"
+    """The run's status and a one-line reason (see ``RunResult``); an outcome other than
+    finished, lost and timeout (an early end) is the status itself."""
+    followed = followed_share(coverage)
+    if outcome not in ("finished", "lost", "timeout"):
+        return outcome, followed
     if outcome == "finished":
         if coverage >= COMPLETE_COVERAGE:
             return "completed", f"reached the end of the path; {followed}"
