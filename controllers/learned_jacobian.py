@@ -32,6 +32,8 @@ __all__ = ["LearnedJacobianController", "LearnedJacobianSettings"]
 TRACKING_MARGIN_PX = 10.0  # a spot must be this much closer to another branch to jump
 NOISE_CLEAN, NOISE_NOISY = 0.01, 0.05  # detection noise (std) per spot motion in a frame
 NOISE_SAMPLES = 4          # residuals before the noise measurement is trusted
+DAMPING = 0.02             # of the largest singular value, in the least-squares step
+TRUST_STEPS = 4.0          # the largest tilt step, in typical steps of a spot at v0
 
 
 @dataclass(frozen=True)
@@ -77,7 +79,7 @@ class _Image:
         self.markers: np.ndarray | None = None
         self.previous_curve: PathCurve | None = None
         self.detection: np.ndarray | None = None       # the last detection (px)
-        self.sigma: float | None = None
+        self.sigma = 0.0                       # the path begins at its first point
         self.jacobian = np.zeros((2, 2))        # the next frame's, for the command
         self.gain = 1.0                          # the spot filter's last gain
         self.lateral_gain = 1.0                  # scheduled on the measured noise
@@ -109,7 +111,9 @@ class LearnedJacobianController:
         self.travel_limit = context.travel_limit
         self.fundamentals = {s: calibration.fundamental(s) for s in SIDES}
         self.mm_per_px = {s: calibration.mm_per_px(s) for s in SIDES}
+        # the typical tilt step per frame: v0 T at the working distance, about 2x per tilt
         tilt_scale = settings.speed * self.period / calibration.working_distance / 2.0
+        self.tilt_scale = tilt_scale
         self.images = {s: _Image(ImageJacobianEstimator(
             tilt_scale, settings.window, settings.seed_weight, settings.trend, settings.drift))
             for s in SIDES}
@@ -258,11 +262,16 @@ class LearnedJacobianController:
             rows.append(weight * image.jacobian)
             rhs.append(weight * targets[side])
         a, b = np.vstack(rows), np.concatenate(rhs)
-        scale = np.linalg.norm(a)
-        if not scale > 0.0:
+        singular = np.linalg.svd(a, compute_uv=False)
+        if not singular[0] > 0.0:
             return np.zeros(2)
-        step, *_ = np.linalg.lstsq(a, b, rcond=1e-6)
-        return step
+        # damped least squares: a direction the Jacobians barely see (the seed alone, where
+        # the two view planes nearly coincide) must not get a huge step
+        damping = (DAMPING * singular[0])**2
+        step = np.linalg.solve(a.T @ a + damping * np.eye(2), a.T @ b)
+        # and a trust region: a few typical steps at most, however wrong the Jacobian is
+        norm, limit = float(np.linalg.norm(step)), TRUST_STEPS * self.tilt_scale
+        return step * (limit / norm) if norm > limit else step
 
     # ---- command ----
 

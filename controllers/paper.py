@@ -104,7 +104,8 @@ class PaperController:
         self.start_time = obs.time
         for side in SIDES:
             curve = PathCurve(obs.markers[side])
-            closest = curve.closest(obs.spots[side])
+            # the path begins at its first point: where it crosses itself there, start on it
+            closest = curve.closest(obs.spots[side], hint=0.0, margin=TRACKING_MARGIN_PX)
             state = self.images[side]
             state.heading = math.atan2(closest.tangent[1], closest.tangent[0])
             state.spot, state.sigma = np.asarray(obs.spots[side], float), closest.sigma

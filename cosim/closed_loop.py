@@ -194,7 +194,7 @@ class _FrameLoop:
         self.events: dict[str, int] = {}
         self.references: dict[str, dict[str, np.ndarray]] = {}
         self.pending: list[tuple[int, list[float]]] = []   # (master step, command)
-        self.hint: float | None = None
+        self.hint = 0.0                        # the path begins at its first point
         self.window = TRACKING_WINDOW
         self.end: tuple[float, float] | None = None   # (path_sigma, path_distance_mm)
 

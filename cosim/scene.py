@@ -43,7 +43,9 @@ def path_surface_coordinates(path: dict) -> tuple[np.ndarray, np.ndarray]:
         rho_end = path["rho_start"] if kind == "circle" else path["rho_end"]
         rho = path["rho_start"] + (rho_end - path["rho_start"]) * sigma
         return rho, path["phi_start"] + 2 * math.pi * path["turns"] * sigma
-    if kind in ("line", "sine"):
+    if kind in ("figure-eight", "lissajous"):
+        xy = _resample_polyline(_lissajous(path), n)
+    elif kind in ("line", "sine"):
         start, end = np.array(path["start"], float), np.array(path["end"], float)
         xy = start + np.outer(sigma, end - start)
         if kind == "sine":
@@ -55,6 +57,18 @@ def path_surface_coordinates(path: dict) -> tuple[np.ndarray, np.ndarray]:
     if np.any(np.hypot(xy[:, 0], xy[:, 1]) > 1.0):
         raise ScenarioError("scenario path leaves the target footprint (|x, y| > 1)")
     return np.hypot(xy[:, 0], xy[:, 1]), np.arctan2(xy[:, 1], xy[:, 0])
+
+
+def _lissajous(path: dict, samples: int = 2000) -> np.ndarray:
+    """A dense Lissajous curve in footprint units; the figure-eight is the (1, 2) one that
+    starts at its crossing: x = w sin t, y = h sin 2t."""
+    t = np.linspace(0.0, 2 * math.pi, samples)
+    if path["kind"] == "figure-eight":
+        fx, fy, phase = 1, 2, 0.0
+    else:
+        fx, fy, phase = path["frequency_x"], path["frequency_y"], path["phase"]
+    return np.column_stack([path["width"] * np.sin(fx * t + phase),
+                            path["height"] * np.sin(fy * t)])
 
 
 def _resample_polyline(points: np.ndarray, n: int) -> np.ndarray:
