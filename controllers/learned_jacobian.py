@@ -52,8 +52,10 @@ class LearnedJacobianSettings:
                                             "of the spot's motion per frame)")
     window: int = setting(8, low=2, high=1000, unit="frames",
                           doc="frames in the Jacobian's window with clean detections")
-    noisy_window: int = setting(16, low=2, high=1000, unit="frames",
-                                doc="the same with noisy detections")
+    noisy_window: int = setting(12, low=2, high=1000, unit="frames",
+                                doc="the same with noisy detections (noise 5 % of the spot's "
+                                    "motion per frame), growing with the noise up to twice "
+                                    "this")
     seed_weight: float = setting(1e-6, low=0.0, high=1e6, low_open=True, unit="frames",
                                  doc="weight of the rough trifocal map (frames' worth of data)")
     drift: bool = setting(False, doc="learn the spot's own image motion at fixed tilts (a "
@@ -207,7 +209,10 @@ class LearnedJacobianController:
         blend = float(np.clip((ratio - NOISE_CLEAN) / (NOISE_NOISY - NOISE_CLEAN), 0.0, 1.0))
         if image.noise.count < NOISE_SAMPLES:
             blend = 0.0  # not measured yet: clean until shown otherwise
-        image.estimator.set_window(round(s.window + blend * (s.noisy_window - s.window)))
+        window = s.window + blend * (s.noisy_window - s.window)
+        if blend >= 1.0:  # noisier still: average over more frames
+            window = s.noisy_window * min(2.0, 1.0 + (ratio - NOISE_NOISY) / 0.15)
+        image.estimator.set_window(round(window))
         image.estimator.trend = s.trend and blend < 0.5
         image.lateral_gain = s.lateral_gain + blend * (s.noisy_lateral_gain - s.lateral_gain)
 

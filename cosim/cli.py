@@ -164,7 +164,8 @@ def _add_run(commands: argparse._SubParsersAction) -> None:
 def _report(args: argparse.Namespace) -> int:
     from cosim.report import generate_report
 
-    path = generate_report(args.out, args.results, workers=args.workers, fmu_dir=args.fmu_dir)
+    path = generate_report(args.out, args.results, workers=args.workers, fmu_dir=args.fmu_dir,
+                           sections=args.sections or None, families=args.families or None)
     print(f"wrote {path}")
     return EXIT_OK
 
@@ -172,8 +173,10 @@ def _report(args: argparse.Namespace) -> int:
 def _add_report(commands: argparse._SubParsersAction) -> None:
     report = commands.add_parser(
         "report", help="run the paper's scenarios and write docs/results.md beside the paper",
-        description="Run the paper's scenarios and sweeps (Tables I-V) and write a Markdown "
-                    "report of our figures beside the paper's (docs/paper-tables).")
+        description="Run both controllers on the paper's scenes in both scene families "
+                    "(Tables I-V, the ablation, the unseen scenes) and write a Markdown report "
+                    "beside the paper's figures (docs/paper-tables), with its plots in "
+                    "figures/ beside it.")
     report.add_argument("--out", type=Path, default=Path("docs/results.md"),
                         help="the report (default: docs/results.md)")
     report.add_argument("--results", type=Path, default=Path("results/report"),
@@ -182,6 +185,12 @@ def _add_report(commands: argparse._SubParsersAction) -> None:
                         help="worker processes for sweeps (default: the number of CPUs)")
     report.add_argument("--fmu-dir", type=Path, default=None,
                         help="where to build the FMUs (default: build/fmu)")
+    report.add_argument("--sections", nargs="+", default=None, metavar="SECTION",
+                        help="only these sections: static table2 table3 table4 table1 table5 "
+                             "ablation unseen (default: all)")
+    report.add_argument("--families", nargs="+", default=None,
+                        choices=("stress", "paper-setup"),
+                        help="only these scene families (default: both)")
     report.set_defaults(func=_report)
 
 

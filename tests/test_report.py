@@ -1,4 +1,4 @@
-"""The generated comparison report: our runs beside the paper's tables."""
+"""The generated comparison report: both controllers beside the paper's tables."""
 
 from __future__ import annotations
 
@@ -7,14 +7,19 @@ from pathlib import Path
 from cosim.report import generate_report, read_paper_table
 
 
-def test_report_puts_our_figures_beside_the_papers(tmp_path: Path, fmu_dir: Path) -> None:
-    out = generate_report(tmp_path / "results.md", tmp_path / "runs", workers=1, fmu_dir=fmu_dir,
-                          scenarios=["paper-static-helix", "paper-velocity-sweep"],
-                          log=lambda _: None)
+def test_report_puts_both_controllers_beside_the_paper(tmp_path: Path, fmu_dir: Path) -> None:
+    out = generate_report(tmp_path / "results.md", tmp_path / "runs", workers=2, fmu_dir=fmu_dir,
+                          sections=["table2"], families=["stress"], log=lambda _: None)
     text = out.read_text()
-    assert "### Table II: static spherical helix vs v0" in text
+    assert "#### Table II, stress: static helix vs v0" in text
     rows = [line for line in text.splitlines() if line.startswith("| 15 |")]
     paper = read_paper_table("table2_static_velocity.csv")[0]
-    assert rows and f"| {paper['rms_e_w_mm']} |" in rows[0] and "completed" in rows[0]
-    assert "Where the static helix's error comes from" in text
-    assert (tmp_path / "runs" / "paper-velocity-sweep" / "table.csv").is_file()
+    assert rows and f"| {paper['rms_e_w_mm']} |" in rows[0]
+    assert rows[0].count("completed") == 2            # both controllers, whole path followed
+    for controller in ("paper", "learned-jacobian"):
+        assert (tmp_path / "runs" / "stress" / "table2" / controller / "table.csv").is_file()
+    assert (tmp_path / "figures" / "speed-profiles.png").is_file()
+    before = out.read_text()
+    generate_report(out, tmp_path / "runs", workers=2, fmu_dir=fmu_dir, sections=["table2"],
+                    families=["stress"], log=lambda _: None)
+    assert out.read_text() == before                  # unchanged content: file left alone
