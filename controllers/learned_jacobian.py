@@ -1,17 +1,28 @@
-"""The ``learned-jacobian`` controller: path following through an image Jacobian learned online.
+"""The ``learned-jacobian`` controller: path following through image Jacobians learned online.
 
 Per frame, in each image: estimate the spot (a Kalman filter that predicts with the commanded
-motion and weighs detections by their measured noise); find its closest point on the image path;
-aim at the path point one frame ahead (v0 T on the surface, the same marker parameter in both
-images so that the two targets are one 3D point) plus a lateral correction; then find the tilt
-step that moves both spots there, by least squares through each camera's image Jacobian.
+motion and weighs detections by their measured noise); find its closest point on the image path
+(tracked from the path's first point, so a path that crosses itself is followed branch by
+branch); aim at the path point one frame ahead (v0 T on the surface through the rough
+calibration's mm per px, at the same marker parameter in both images, so that the two targets
+are one 3D point) plus a lateral correction toward the path; then find the tilt step that moves
+both spots there, by damped least squares through the two cameras' image Jacobians (a trust
+region of four typical steps bounds it). The command is the E-727's ``MOV q + dq`` at
+``VEL |dq| / T``.
 
-The Jacobians (spot px per mirror rad) are learned from the measured spot and tilt displacements
-(``controllers.jacobian``), seeded and regularized by the rough trifocal map: the view-plane
-constraint of the rough calibration, with the mirror's kinematics from its mount model at the
-measured tilts. So calibration errors are learned instead of suffered, nothing divides by the
-cross product of the two view planes (it rides through their degeneracy), and a spot lost in
-one image leaves the other image's Jacobian to steer with.
+The Jacobians (spot px per mirror rad, ``controllers.jacobian``) are fitted to the measured spot
+and tilt displacements of the last frames, with a trend that extrapolates them one frame ahead
+(on a curved target the Jacobian changes by a few percent per frame), and seeded and
+regularized by the rough trifocal map: the view-plane constraint of the rough calibration, with
+the mirror's kinematics from its mount model at the measured tilts (``controllers.mount``). So
+calibration errors are learned instead of suffered, nothing divides by the cross product of the
+two view planes (it rides through their degeneracy), and a spot lost in one image leaves the
+other image's Jacobian to steer with.
+
+Detection noise is measured from consecutive prediction residuals (``controllers.spot_filter``);
+as it grows against the spot's motion per frame, the window lengthens, the trend (which
+amplifies noise) is dropped and the lateral correction is reduced. Noise is this law's weak side:
+it learns its map from the noisy detections themselves (docs/results.md, Table III).
 """
 
 from __future__ import annotations

@@ -56,7 +56,7 @@ class MirrorMount:
         object.__setattr__(self, "_d", d / np.linalg.norm(d))
         object.__setattr__(self, "_to_r0", np.eye(3))
         z = self._world_beam(0.0, 0.0)
-        x = np.cross(z, self._world_beam(1e-6, 0.0))
+        x = np.cross(z, self._world_jacobian(0.0, 0.0)[:, 0])  # the axis a tilt A turns it about
         x /= np.linalg.norm(x)
         object.__setattr__(self, "_to_r0", np.vstack([x, np.cross(z, x), z]))
 
@@ -76,9 +76,11 @@ class MirrorMount:
         """Unit beam direction (R0) at tilts (a, b) (rad)."""
         return self._to_r0 @ self._world_beam(float(tilts[0]), float(tilts[1]))
 
+    def _world_jacobian(self, a: float, b: float) -> np.ndarray:
+        m, m_a, m_b = self._normal(a, b)
+        d, dm = self._d, float(self._d @ m)
+        return np.column_stack([-2.0 * (float(d @ dm_q) * m + dm * dm_q) for dm_q in (m_a, m_b)])
+
     def beam_jacobian(self, tilts: np.ndarray) -> np.ndarray:
         """dn/dq (3, 2) in R0 at tilts (a, b): the beam's rate per unit tilt rate (rad/rad)."""
-        m, m_a, m_b = self._normal(float(tilts[0]), float(tilts[1]))
-        d, dm = self._d, float(self._d @ m)
-        columns = [-2.0 * (float(d @ dm_q) * m + dm * dm_q) for dm_q in (m_a, m_b)]
-        return self._to_r0 @ np.column_stack(columns)
+        return self._to_r0 @ self._world_jacobian(float(tilts[0]), float(tilts[1]))

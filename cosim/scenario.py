@@ -121,8 +121,11 @@ SCHEMA: dict[str, dict[str, Setting]] = {
 }
 
 
-CONTROLLER_NAME = Setting(str, DEFAULT_CONTROLLER, choices=tuple(CONTROLLERS),
-                          doc="the control law (see docs/controllers.md)")
+def controller_name() -> Setting:
+    """``controller.name``: one of the registered controllers (read when validating, so that a
+    controller registered at run time is accepted)."""
+    return Setting(str, DEFAULT_CONTROLLER, choices=tuple(CONTROLLERS),
+                   doc="the control law (see docs/controllers.md)")
 
 
 @dataclass
@@ -213,8 +216,9 @@ def section_fields(section: str, given: dict[str, Any]) -> dict[str, Setting]:
     """The keys of a section; for ``controller`` the named controller's declared settings."""
     if section != "controller":
         return SCHEMA[section]
-    name = _check_value("controller.name", CONTROLLER_NAME, given.get("name", DEFAULT_CONTROLLER))
-    return {"name": CONTROLLER_NAME, **controller_settings(name)}
+    name_field = controller_name()
+    name = _check_value("controller.name", name_field, given.get("name", DEFAULT_CONTROLLER))
+    return {"name": name_field, **controller_settings(name)}
 
 
 def _controller_section(given: dict[str, Any]) -> dict[str, Any]:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from cosim.closed_loop import RunResult, run_closed_loop
@@ -88,3 +89,88 @@ def test_degenerate_directions_are_reported(run) -> None:
 def test_single_image_law_is_worse_on_the_3d_surface(run) -> None:
     # the 2D law fed from the left image, mapped as if the cap were a plane (measured 1.4x)
     assert converged(run(controller__mode="left-only")) > 1.2 * converged(run())
+
+
+# ---- the learned-Jacobian controller (the default) and the Controller protocol ----
+
+@pytest.fixture(scope="module")
+def learned(fmu_paths: dict[str, Path]):
+    cache: dict[tuple[str, str], RunResult] = {}
+
+    def run_with(name: str = "paper-static-helix", **overrides: object) -> RunResult:
+        key = (name, repr(sorted(overrides.items())))
+        if key not in cache:
+            scenario = load_scenario(name, {k.replace("__", "."): v for k, v in overrides.items()})
+            cache[key] = run_closed_loop(scenario, fmu_paths)
+        return cache[key]
+
+    return run_with
+
+
+def test_learned_jacobian_follows_the_static_helix_with_rough_calibration(learned) -> None:
+    result = learned()
+    assert result.status == "completed" and result.coverage >= 0.99
+    assert converged(result) < 0.02                 # mm; measured 0.0016 (the paper: 0.033)
+    assert result.metrics_converged["speed_mm_s"]["mean"] == pytest.approx(25.0, rel=0.15)
+
+
+def test_learned_jacobian_on_the_deforming_cap(learned) -> None:
+    result = learned("paper-deformable", controller__speed=0.025)
+    assert result.status == "completed"
+    assert converged(result) < 0.05                 # mm; measured 0.005
+
+
+def test_learned_jacobian_follows_a_self_crossing_figure_eight_whole(learned) -> None:
+    result = learned("plane-figure-eight")
+    assert result.status == "completed" and result.coverage >= 0.99, result.reason
+    assert converged(result) < 0.05                 # mm; measured 0.001
+
+
+def test_a_spot_lost_in_one_image_is_ridden_through(learned) -> None:
+    # the right image cut at u = 300: the spot leaves it for stretches of the helix
+    result = learned(cameras__width=300)
+    assert result.events.get("lost_right", 0) + result.events.get("lost_left", 0) > 0
+    assert result.status in ("completed", "incomplete", "lost", "timeout")
+
+
+class _Hold:
+    """The simplest controller: keeps the mirror where it is."""
+
+    def __init__(self, settings: object, context: object) -> None:
+        self.calls: list[str] = []
+
+    def start(self, obs):
+        self.calls.append("start")
+        return self.step(obs)
+
+    def step(self, obs):
+        from controllers.protocol import Command
+
+        self.calls.append("step")
+        return Command(obs.angles.copy(), np.full(2, 1e-9))
+
+
+def test_any_registered_controller_runs_through_the_protocol(fmu_paths, monkeypatch) -> None:
+    from dataclasses import dataclass
+
+    from controllers import registry
+    from controllers.settings import setting
+
+    @dataclass(frozen=True)
+    class HoldSettings:
+        speed: float = setting(0.025, low=0.0, low_open=True, unit="m/s", doc="unused")
+
+    built: list[_Hold] = []
+
+    def build(settings: object, context: object) -> _Hold:
+        built.append(_Hold(settings, context))
+        return built[-1]
+
+    monkeypatch.setitem(registry.CONTROLLERS, "hold",
+                        registry.ControllerSpec(HoldSettings, build, "holds the mirror"))
+    scenario = load_scenario("paper-static-helix", {"controller.name": "hold",
+                                                    "scenario.duration": 0.4})
+    result = run_closed_loop(scenario, fmu_paths)
+    assert result.status == "timeout" and result.coverage < 0.05
+    assert built[0].calls[0] == "start" and built[0].calls.count("start") == 1
+    assert len(result.frames["time"]) == 10        # one step per frame of the 0.4 s

@@ -23,3 +23,10 @@ def test_report_puts_both_controllers_beside_the_paper(tmp_path: Path, fmu_dir: 
     generate_report(out, tmp_path / "runs", workers=2, fmu_dir=fmu_dir, sections=["table2"],
                     families=["stress"], log=lambda _: None)
     assert out.read_text() == before                  # unchanged content: file left alone
+
+
+def test_controller_docs_are_generated_from_the_declarations() -> None:
+    from cosim.controller_docs import DOCS_PATH, render_controller_docs
+
+    assert DOCS_PATH.read_text() == render_controller_docs(), (
+        "docs/controllers.md is stale: run python -m cosim.controller_docs")

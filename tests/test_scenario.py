@@ -198,7 +198,7 @@ def test_out_of_range_names_field_and_bound(tmp_path: Path) -> None:
      "scenario sweep.controller.alpha1[1] must be > 0, got -0.2"),
     ('[sweep]\n"path.kind" = ["line", "zigzag"]\n',
      "scenario sweep.path.kind[1] must be one of ['spherical-helix', 'circle', 'line', 'sine', "
-     "'spiral', 'points'], got 'zigzag'"),
+     "'spiral', 'figure-eight', 'lissajous', 'points'], got 'zigzag'"),
     ('[sweep]\nalpha1 = [0.1]\n', "override 'alpha1' must be written section.key=value"),
 ])
 def test_bad_sweep(tmp_path: Path, text: str, message: str) -> None:
