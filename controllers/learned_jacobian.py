@@ -34,6 +34,7 @@ import numpy as np
 from controllers.jacobian import ImageJacobianEstimator
 from controllers.path import PathCurve
 from controllers.protocol import SIDES, Command, ControllerContext, Observation
+from controllers.self_calibration import StereoBeamCalibration
 from controllers.settings import setting
 from controllers.spot_filter import DetectionNoise, SpotFilter
 from controllers.trifocal import RoughCalibration, epipolar_crossing, view_plane_jacobian
@@ -43,6 +44,7 @@ __all__ = ["LearnedJacobianController", "LearnedJacobianSettings"]
 TRACKING_MARGIN_PX = 10.0  # a spot must be this much closer to another branch to jump
 NOISE_CLEAN, NOISE_NOISY = 0.01, 0.05  # detection noise (std) per spot motion in a frame
 NOISE_SAMPLES = 4          # residuals before the noise measurement is trusted
+NOISE_WINDOW = 12          # frames of the plain Jacobian whose residuals measure the noise
 DAMPING = 0.02             # of the largest singular value, in the least-squares step
 TRUST_STEPS = 4.0          # the largest tilt step, in typical steps of a spot at v0
 
@@ -57,7 +59,7 @@ class LearnedJacobianSettings:
     lateral_gain: float = setting(1.0, low=0.0, high=1.5, low_open=True, unit="1/frame",
                                   doc="share of the distance to the path corrected per frame, "
                                       "with clean detections")
-    noisy_lateral_gain: float = setting(0.6, low=0.0, high=1.5, low_open=True,
+    noisy_lateral_gain: float = setting(0.3, low=0.0, high=1.5, low_open=True,
                                         unit="1/frame",
                                         doc="the same with noisy detections (noise above 5 % "
                                             "of the spot's motion per frame)")
@@ -68,7 +70,18 @@ class LearnedJacobianSettings:
                                     "motion per frame), growing with the noise up to twice "
                                     "this")
     seed_weight: float = setting(1e-6, low=0.0, high=1e6, low_open=True, unit="frames",
-                                 doc="weight of the rough trifocal map (frames' worth of data)")
+                                 doc="weight of the seed (frames' worth of data) with clean "
+                                     "detections: the rough trifocal map")
+    noisy_seed_weight: float = setting(100.0, low=0.0, high=1e6, low_open=True,
+                                       unit="frames",
+                                       doc="the same with noisy detections, where the seed is "
+                                           "the self-calibrated model")
+    self_calibration: bool = setting(True, doc="with noisy detections, refine the camera poses "
+                                               "online and seed the Jacobian with the model "
+                                               "they give (controllers/self_calibration.py)")
+    trend_weight: float = setting(0.01, low=0.0, high=1e6, low_open=True, unit="frames",
+                                  doc="weight of the prior that the Jacobian does not change "
+                                      "along the path")
     drift: bool = setting(False, doc="learn the spot's own image motion at fixed tilts (a "
                                      "deforming or moving target)")
     trend: bool = setting(True, doc="learn how the Jacobian changes along the path and "
@@ -86,6 +99,9 @@ class _Image:
 
     def __init__(self, estimator: ImageJacobianEstimator):
         self.estimator = estimator
+        # the noise is measured on a plain (trendless) Jacobian's residuals, whichever model
+        # steers: a trend fitted to noise would hide the noise it amplifies
+        self.probe = ImageJacobianEstimator(estimator.tilt_scale, NOISE_WINDOW, trend=False)
         self.noise = DetectionNoise()
         self.filter = SpotFilter()
         self.curve: PathCurve | None = None
@@ -96,6 +112,7 @@ class _Image:
         self.jacobian = np.zeros((2, 2))        # the next frame's, for the command
         self.gain = 1.0                          # the spot filter's last gain
         self.lateral_gain = 1.0                  # scheduled on the measured noise
+        self.noisy = False
         self.drift = np.zeros(2)
 
     def set_markers(self, markers: np.ndarray) -> None:
@@ -128,10 +145,12 @@ class LearnedJacobianController:
         tilt_scale = settings.speed * self.period / calibration.working_distance / 2.0
         self.tilt_scale = tilt_scale
         self.images = {s: _Image(ImageJacobianEstimator(
-            tilt_scale, settings.window, settings.seed_weight, settings.trend, settings.drift))
+            tilt_scale, settings.window, settings.seed_weight, settings.trend, settings.drift,
+            trend_weight=settings.trend_weight))
             for s in SIDES}
         self.angles: np.ndarray | None = None
         self.tilt_step = np.zeros(2)
+        self.model = StereoBeamCalibration(calibration)
 
     # ---- per frame ----
 
@@ -144,8 +163,9 @@ class LearnedJacobianController:
         events: list[str] = []
         angles = np.asarray(obs.angles, float)
         moved = None if self.angles is None else angles - self.angles
+        seeds = self._model_seeds(obs, angles)
         for side in SIDES:
-            self._observe(side, obs, angles, moved, events)
+            self._observe(side, obs, angles, moved, events, seeds.get(side))
         closest = {s: self._closest(s) for s in SIDES}
         diag: dict[str, float] = {}
         sigma, advance = self._progress(closest)
@@ -171,9 +191,24 @@ class LearnedJacobianController:
 
     # ---- estimation ----
 
+    def _model_seeds(self, obs: Observation, angles: np.ndarray) -> dict[str, np.ndarray]:
+        """With noisy detections, the self-calibrated model's Jacobians at the middle of the
+        next step (the last one repeated), refined with this frame; otherwise none."""
+        detections = tuple(np.asarray(obs.spots[s], float) if obs.visible[s] else None
+                           for s in SIDES)
+        self.model.add(angles, detections)
+        noisy = [self.images[s].noisy for s in SIDES]
+        if not (self.settings.self_calibration and any(noisy) and self.model.ready):
+            return {}
+        noise = max(float(np.sqrt(self.images[s].noise.variance)) for s in SIDES)
+        self.model.refine(noise)
+        return dict(zip(SIDES, self.model.jacobian(angles + self.tilt_step / 2), strict=True))
+
     def _observe(self, side: str, obs: Observation, angles: np.ndarray,
-                 moved: np.ndarray | None, events: list[str]) -> None:
-        """Learn from this frame's detection and update the spot estimate."""
+                 moved: np.ndarray | None, events: list[str],
+                 model_seed: np.ndarray | None = None) -> None:
+        """Learn from this frame's detection and update the spot estimate (``model_seed``:
+        the self-calibrated model's Jacobian, which then replaces the rough trifocal seed)."""
         image = self.images[side]
         image.set_markers(obs.markers[side])
         seen = bool(obs.visible[side])
@@ -184,17 +219,24 @@ class LearnedJacobianController:
         residual = None
         if learnable:
             displacement = detection - image.detection
-            if image.estimator.settled:  # early residuals are the seed's errors, not noise
-                residual = displacement - image.jacobian @ moved - image.drift
+            if image.probe.settled:  # early residuals are the seed's errors, not noise
+                residual = displacement - image.probe.estimate(np.zeros((2, 2)))[1] @ moved
             image.estimator.update(moved, displacement)
+            image.probe.update(moved, displacement)
         else:
             image.estimator.forget()
+            image.probe.forget()
         image.noise.update(residual)
         self._adapt_to_noise(image)
         anchor = image.filter.position if image.filter.position is not None else detection
         if anchor is None:
             anchor = np.array(obs.spots[side], float)
-        seed = self._seed(side, anchor, angles)
+        if model_seed is not None:
+            image.estimator.seed_weight = self.settings.noisy_seed_weight
+            seed = model_seed
+        else:
+            image.estimator.seed_weight = self.settings.seed_weight
+            seed = self._seed(side, anchor, angles)
         latest, image.jacobian, image.drift = image.estimator.estimate(seed)
         if moved is not None:
             settled = image.estimator.settled and image.noise.count > 0
@@ -224,7 +266,8 @@ class LearnedJacobianController:
         if blend >= 1.0:  # noisier still: average over more frames
             window = s.noisy_window * min(2.0, 1.0 + (ratio - NOISE_NOISY) / 0.15)
         image.estimator.set_window(round(window))
-        image.estimator.trend = s.trend and blend < 0.5
+        image.noisy = blend >= 0.5
+        image.estimator.trend = s.trend and not image.noisy
         image.lateral_gain = s.lateral_gain + blend * (s.noisy_lateral_gain - s.lateral_gain)
 
     def _seed(self, side: str, pixel: np.ndarray, angles: np.ndarray) -> np.ndarray:
@@ -299,6 +342,7 @@ class LearnedJacobianController:
             events.append("saturated")
             target = np.clip(target, -limit, limit)
         self.angles = angles
+        self.tilt_step = target - angles
         velocity = np.maximum(np.abs(target - angles) / self.period, 1e-9)
         diag["rate_a"], diag["rate_b"] = float(velocity[0]), float(velocity[1])
         return Command(target, velocity, finished, events, diag)

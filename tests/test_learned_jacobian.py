@@ -150,3 +150,40 @@ def test_view_plane_seed_gives_the_true_across_epipolar_motion() -> None:
     across /= np.linalg.norm(across)
     np.testing.assert_allclose(across @ seed, across @ true, rtol=1e-5)
     assert np.linalg.matrix_rank(seed, tol=1e-6 * np.linalg.norm(seed)) == 1
+
+
+def test_self_calibration_recovers_the_camera_rotations_and_the_jacobian() -> None:
+    from controllers.self_calibration import StereoBeamCalibration
+
+    k = np.array([[900.0, 0, 320], [0, 900.0, 240], [0, 0, 1]])
+    centres = [np.array([-0.04, 0.035, -0.02]), np.array([0.04, 0.035, -0.02])]
+    truth = [cv2.Rodrigues(np.array(v))[0] for v in ([0.25, 0.3, 0.0], [0.25, -0.3, 0.0])]
+    error = cv2.Rodrigues(np.array([0.1, -0.2, 0.15]))[0]          # about 15 degrees
+    rough = RoughCalibration(k, k, error @ truth[0], error.T @ truth[1], centres[0],
+                             centres[1], working_distance=0.12)
+    normal = np.array([0.1, -0.2, -1.0]) / np.linalg.norm([0.1, -0.2, -1.0])
+    mount = MirrorMount()
+
+    def spot(tilts: np.ndarray) -> np.ndarray:
+        beam = mount.beam(tilts)
+        return beam * -0.1 / (normal @ beam)                      # on the plane n.X = -0.1
+
+    model = StereoBeamCalibration(rough)
+    rng = np.random.default_rng(2)
+    tilts = np.zeros(2)
+    for step in turning_steps(40, turn=0.12):
+        tilts = tilts + step
+        pixels = [_pinhole(spot(tilts), r, c, k) + rng.uniform(-0.5, 0.5, 2)
+                  for r, c in zip(truth, centres, strict=True)]
+        model.add(tilts, tuple(pixels))
+    model.refine(noise_px=0.3)
+    for i in range(2):
+        found = model._poses(model.params)[i][0]
+        angle = math.degrees(np.linalg.norm(cv2.Rodrigues(found @ truth[i].T)[0]))
+        assert angle < 2.5, angle                                  # from 15 degrees off
+    h = 1e-7
+    true_left = np.column_stack([(_pinhole(spot(tilts + e), truth[0], centres[0], k)
+                                  - _pinhole(spot(tilts - e), truth[0], centres[0], k)) / (2 * h)
+                                 for e in (np.array([h, 0.0]), np.array([0.0, h]))])
+    left, _ = model.jacobian(tilts)
+    assert np.linalg.norm(left - true_left) < 0.05 * np.linalg.norm(true_left)  # measured 3 %
