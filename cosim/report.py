@@ -262,7 +262,7 @@ def _table5(runs: _Runs) -> list[str]:
         cells = []
         for c in CONTROLLERS:
             case = found.get(path, {}).get(c)
-            cells += [_fmt(_image_mean(case, "px"), 2), _fmt(_image_mean(case, "mm"), 2),
+            cells += [_fmt(_image_mean(case, "px"), 3), _fmt(_image_mean(case, "mm"), 3),
                       _status(case)]
         lines.append(f"| {path} | {row['rms_px']} | {row['rms_mm']} | " + " | ".join(cells)
                      + " |")
@@ -344,6 +344,7 @@ def _figures(runs: _Runs, figures: Path) -> list[str]:
         lines += ["![Fig. 10: the spot's speed on the surface over time, every v0](figures/"
                   "speed-profiles.png)", ""]
     grids = {f.key: runs.done.get(f"{f.key}/table1/paper") for f in FAMILIES}
+    grids["paper-setup, 20 ms loop delay"] = runs.done.get("paper-setup/table1/paper-delay-20ms")
     grids = {k: v for k, v in grids.items() if v is not None}
     if grids:
         table1_heatmaps(grids, read_paper_table("table1_gains.csv"), figures / "table1.png")

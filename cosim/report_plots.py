@@ -92,7 +92,9 @@ def table1_heatmaps(summaries: Mapping[str, dict], paper: list[dict], path: Path
         ticks = [f"{a:g}" for a in alphas]
         ax.set_xticks(range(len(alphas)), ticks)
         ax.set_yticks(range(len(alphas)), ticks)
-        ax.set(title=title, xlabel="alpha2 (1/mm)", ylabel="alpha1 (1/mm^2)")
+        ax.set(title=title, xlabel="alpha2 (1/mm)")
+        if ax is axes[0][0]:
+            ax.set_ylabel("alpha1 (1/mm^2)")
         ax.title.set_fontsize(10)
     fig.colorbar(image, ax=axes[0].tolist(), label="RMS e_w after convergence (mm)",
                  shrink=0.85)
