@@ -44,7 +44,9 @@ __all__ = ["LearnedJacobianController", "LearnedJacobianSettings"]
 TRACKING_MARGIN_PX = 10.0  # a spot must be this much closer to another branch to jump
 NOISE_CLEAN, NOISE_NOISY = 0.01, 0.05  # detection noise (std) per spot motion in a frame
 NOISE_SAMPLES = 4          # residuals before the noise measurement is trusted
-NOISE_WINDOW = 12          # frames of the plain Jacobian whose residuals measure the noise
+NOISE_WINDOW = 8           # frames of the plain Jacobian whose residuals measure the noise
+START_TREND_WEIGHT = 1.0   # the trend's prior until the noise is measured (frames)
+START_SEED_WEIGHT = 0.3    # the rough map's weight until then (frames)
 DAMPING = 0.02             # of the largest singular value, in the least-squares step
 TRUST_STEPS = 4.0          # the largest tilt step, in typical steps of a spot at v0
 
@@ -113,6 +115,7 @@ class _Image:
         self.gain = 1.0                          # the spot filter's last gain
         self.lateral_gain = 1.0                  # scheduled on the measured noise
         self.noisy = False
+        self.measured = False                    # the detection noise is measured
         self.drift = np.zeros(2)
 
     def set_markers(self, markers: np.ndarray) -> None:
@@ -234,8 +237,9 @@ class LearnedJacobianController:
         if model_seed is not None:
             image.estimator.seed_weight = self.settings.noisy_seed_weight
             seed = model_seed
-        else:
-            image.estimator.seed_weight = self.settings.seed_weight
+        else:  # until the noise is measured, lean on the rough map: few frames, maybe noisy
+            image.estimator.seed_weight = (self.settings.seed_weight if image.measured
+                                           else START_SEED_WEIGHT)
             seed = self._seed(side, anchor, angles)
         latest, image.jacobian, image.drift = image.estimator.estimate(seed)
         if moved is not None:
@@ -260,8 +264,11 @@ class LearnedJacobianController:
         motion = s.speed * self.period * 1e3 / min(self.mm_per_px.values())  # px per frame
         ratio = np.sqrt(image.noise.variance) / motion
         blend = float(np.clip((ratio - NOISE_CLEAN) / (NOISE_NOISY - NOISE_CLEAN), 0.0, 1.0))
-        if image.noise.count < NOISE_SAMPLES:
-            blend = 0.0  # not measured yet: clean until shown otherwise
+        measured = image.noise.count >= NOISE_SAMPLES
+        if not measured:
+            blend = 0.0  # not measured yet: clean until shown otherwise, but with a stiff trend
+        image.estimator.trend_weight = s.trend_weight if measured else START_TREND_WEIGHT
+        image.measured = measured
         window = s.window + blend * (s.noisy_window - s.window)
         if blend >= 1.0:  # noisier still: average over more frames
             window = s.noisy_window * min(2.0, 1.0 + (ratio - NOISE_NOISY) / 0.15)
