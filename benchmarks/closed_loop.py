@@ -13,11 +13,11 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-import cosim.closed_loop as closed_loop  # noqa: E402
+import cosim.run.closed_loop as closed_loop  # noqa: E402
 from controllers.learned_jacobian import LearnedJacobianController  # noqa: E402
-from cosim.master import CoSimulation  # noqa: E402
-from cosim.scenario import load_scenario  # noqa: E402
-from cosim.scene import build_scene  # noqa: E402
+from cosim.run.master import CoSimulation  # noqa: E402
+from cosim.run.scenario import load_scenario  # noqa: E402
+from cosim.run.scene import build_scene  # noqa: E402
 from fmu.build import build_fmus  # noqa: E402
 
 SCENARIO = "paper-static-helix"
@@ -65,7 +65,7 @@ def time_libcosim(paths: dict, simulated: float) -> float | None:
         import libcosimpy  # noqa: F401
     except ImportError:
         return None
-    from cosim.libcosim_plant import libcosim_plant
+    from cosim.interop.libcosim_plant import libcosim_plant
 
     scenario = load_scenario(SCENARIO)
     scene = build_scene(scenario, paths)

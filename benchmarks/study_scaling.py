@@ -16,7 +16,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from cosim.study import TABLE, load_study, run_study
+from cosim.batch.study import TABLE, load_study, run_study
 from fmu.build import build_fmus
 
 STUDY = """\

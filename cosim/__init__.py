@@ -1,5 +1,3 @@
-"""The co-simulation master, the plant wiring, scenarios, results and the command line."""
-
-from cosim.master import Connection, CoSimulation, Recorder
-
-__all__ = ["CoSimulation", "Connection", "Recorder"]
+"""The co-simulation: one run (``cosim.run``), many (``cosim.batch``), other tools
+(``cosim.interop``), files and figures (``cosim.files``), the offline vision check
+(``cosim.vision``) and the command line (``cosim.cli``)."""

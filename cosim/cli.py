@@ -34,7 +34,7 @@ def _build_fmus(args: argparse.Namespace) -> int:
 
 
 def _plant_sweep(args: argparse.Namespace) -> int:
-    from cosim.plant_sweep import PlantSweep, run_plant_sweep
+    from cosim.run.plant_sweep import PlantSweep, run_plant_sweep
 
     summary = run_plant_sweep(args.out, PlantSweep(duration=args.duration), fmu_dir=args.fmu_dir)
     print(f"plant sweep: {args.duration:g} s, results in {args.out}")
@@ -46,8 +46,8 @@ def _plant_sweep(args: argparse.Namespace) -> int:
 
 
 def _check_scene(args: argparse.Namespace) -> int:
-    from cosim.scenario import load_scenario, parse_override
-    from cosim.scene_check import check_scene
+    from cosim.run.scenario import load_scenario, parse_override
+    from cosim.run.scene_check import check_scene
     from fmu.build import build_fmus
 
     scenario = load_scenario(args.scenario, dict(parse_override(t) for t in args.set))
@@ -58,7 +58,7 @@ def _check_scene(args: argparse.Namespace) -> int:
 
 
 def _list(args: argparse.Namespace) -> int:
-    from cosim.runner import describe_scenarios
+    from cosim.batch.runner import describe_scenarios
 
     scenarios = describe_scenarios()
     width = max((len(name) for name in scenarios), default=0)
@@ -68,8 +68,8 @@ def _list(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from cosim.runner import format_metrics, run_scenario
-    from cosim.scenario import load_scenario, parse_override
+    from cosim.batch.runner import format_metrics, run_scenario
+    from cosim.run.scenario import load_scenario, parse_override
 
     overrides = dict(parse_override(text) for text in args.set)
     if args.mirror:
@@ -98,7 +98,7 @@ def _print_loop_timing(summary: dict) -> None:
     """A HIL run's loop timing (stdout) and a warning on missed deadlines (stderr)."""
     if "loop_timing" not in summary:
         return
-    from cosim.hil import format_loop_timing, loop_timing_warning
+    from cosim.run.case import format_loop_timing, loop_timing_warning
 
     print(format_loop_timing(summary["loop_timing"]))
     warning = loop_timing_warning(summary["loop_timing"])
@@ -162,7 +162,7 @@ def _add_run(commands: argparse._SubParsersAction) -> None:
 
 
 def _report(args: argparse.Namespace) -> int:
-    from cosim.report import generate_report
+    from cosim.files.report import generate_report
 
     path = generate_report(args.out, args.results, workers=args.workers, fmu_dir=args.fmu_dir,
                            sections=args.sections or None, families=args.families or None)
@@ -195,8 +195,8 @@ def _add_report(commands: argparse._SubParsersAction) -> None:
 
 
 def _export(args: argparse.Namespace) -> int:
-    from cosim.export import export_scenario
-    from cosim.scenario import load_scenario, parse_override
+    from cosim.interop.export import export_scenario
+    from cosim.run.scenario import load_scenario, parse_override
 
     scenario = load_scenario(args.scenario, dict(parse_override(text) for text in args.set))
     result = export_scenario(scenario, args.out, bake_parameters=args.bake_parameters,
@@ -239,7 +239,7 @@ def _add_export(commands: argparse._SubParsersAction) -> None:
 
 
 def _freqresp(args: argparse.Namespace) -> int:
-    from cosim.scenario import parse_override
+    from cosim.run.scenario import parse_override
     from fmu.build import build_fmu
     from hardware_bridge.freqresp import (
         measure_fmu,
@@ -252,7 +252,7 @@ def _freqresp(args: argparse.Namespace) -> int:
     if args.target == "fmu":
         measured = measure_fmu(fmu, params)
     else:
-        from cosim.hil import report_line
+        from cosim.run.case import report_line
         from hardware_bridge.address import parse_address
         from hardware_bridge.freqresp import measure_on_controller
 
@@ -302,8 +302,8 @@ def _emulator(args: argparse.Namespace) -> int:
 
     options, what = {}, "the S-334 defaults"
     if args.scenario:
-        from cosim.hil import emulator_options
-        from cosim.scenario import load_scenario, parse_override
+        from cosim.run.case import emulator_options
+        from cosim.run.scenario import load_scenario, parse_override
 
         scenario = load_scenario(args.scenario, dict(parse_override(t) for t in args.set))
         options, what = emulator_options(scenario), f"the mirror of {scenario.name}"
@@ -348,10 +348,10 @@ def _add_emulator(commands: argparse._SubParsersAction) -> None:
 
 
 def _transfer_path(args: argparse.Namespace) -> int:
-    from controllers.vision.experiment import check_transfer, write_transfer
     from controllers.vision.operator_paths import load_path
-    from controllers.vision.render import RenderSettings
-    from cosim.scenario import load_scenario, parse_override
+    from cosim.run.scenario import load_scenario, parse_override
+    from cosim.vision.experiment import check_transfer, write_transfer
+    from cosim.vision.render import RenderSettings
     from fmu.build import build_fmus
 
     scenario = load_scenario(args.scenario, dict(parse_override(text) for text in args.set))
@@ -411,7 +411,7 @@ def _add_transfer_path(commands: argparse._SubParsersAction) -> None:
 
 
 def _study(args: argparse.Namespace) -> int:
-    from cosim.study import format_study, load_study, run_study
+    from cosim.batch.study import format_study, load_study, run_study
 
     summary = run_study(load_study(args.study), args.out, workers=args.workers,
                         cluster=args.cluster, fmu_dir=args.fmu_dir, progress=not args.quiet)

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from cosim.hil import parse_address as parse_scenario_address
-from cosim.scenario import ScenarioError
+from cosim.run.case import parse_address as parse_scenario_address
+from cosim.run.scenario import ScenarioError
 from hardware_bridge.address import Address, parse_address
 from hardware_bridge.errors import AddressError, BridgeError, DeviceError, LinkLost
 from hardware_bridge.session import DeviceSession, StopReport, connect_tcp, release_device

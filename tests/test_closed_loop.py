@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim.closed_loop import RunResult, run_closed_loop
-from cosim.scenario import load_scenario
+from cosim.run.closed_loop import RunResult, run_closed_loop
+from cosim.run.scenario import load_scenario
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from cosim.metrics import path_coverage, path_position
+from cosim.run.metrics import path_coverage, path_position
 
 
 def circle_markers(count: int = 41, radius: float = 0.01) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""The export to other tools (cosim.export) and the SSP import (cosim.ssp_import).
+"""The export to other tools (cosim.interop.export) and the SSP import (cosim.interop.ssp_import).
 
 Oracles: OSP libcosim, an independent co-simulation engine, runs the exported
 .components.ssp and the OSP file and must give the same camera outputs as our master (same
@@ -23,14 +23,14 @@ from fmpy import read_model_description
 from fmpy.ssp.ssd import read_ssd
 from fmpy.validation import validate_fmu
 
-import cosim.export as export
-from cosim.closed_loop import run_closed_loop
-from cosim.export import DOCS_PATH, ExportError, export_scenario, render_export_docs
-from cosim.master import CoSimulation
-from cosim.plant import PLANT_ORDER, open_plant, plant_connections
-from cosim.scenario import ScenarioError, load_scenario
-from cosim.scene import build_scene
-from cosim.ssp_import import SspError, open_ssp_plant, read_ssp
+import cosim.interop.export as export
+from cosim.interop.export import DOCS_PATH, ExportError, export_scenario, render_export_docs
+from cosim.interop.ssp_import import SspError, open_ssp_plant, read_ssp
+from cosim.run.closed_loop import run_closed_loop
+from cosim.run.master import CoSimulation
+from cosim.run.plant import PLANT_ORDER, open_plant, plant_connections
+from cosim.run.scenario import ScenarioError, load_scenario
+from cosim.run.scene import build_scene
 
 libcosimpy = pytest.importorskip("libcosimpy")
 from libcosimpy.CosimExecution import CosimExecution  # noqa: E402
@@ -344,8 +344,8 @@ def test_import_refuses_what_it_cannot_run(exported, tmp_path: Path) -> None:
 def test_docs_are_generated_from_the_model_descriptions(fmu_paths: dict) -> None:
     text = render_export_docs(fmu_paths)
     assert DOCS_PATH.read_text() == text, (
-        "docs/export.md is stale: run python -c 'from cosim.export import write_export_docs; "
-        "write_export_docs()'")
+        "docs/export.md is stale: run python -c 'from cosim.interop.export import "
+        "write_export_docs; write_export_docs()'")
     for model in ("MirrorS334", "DeformableTarget", "PinholeCamera"):
         for v in read_model_description(str(fmu_paths[model])).modelVariables:
             if v.causality in ("input", "output", "parameter"):

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 pytest.importorskip("pipython")
-from cosim.hil import run_case  # noqa: E402
-from cosim.scenario import load_scenario  # noqa: E402
+from cosim.run.case import run_case  # noqa: E402
+from cosim.run.scenario import load_scenario  # noqa: E402
 from hardware_bridge.errors import LinkLost, LoopStalled  # noqa: E402
 from hardware_bridge.freqresp import (  # noqa: E402
     compare,
@@ -328,8 +328,8 @@ class _FailingMirror:
 def test_a_run_ended_early_keeps_its_results(fmu_paths: dict[str, Path], tmp_path: Path,
                                               error: BaseException, at: int | None,
                                               status: str) -> None:
-    from cosim.closed_loop import run_closed_loop
-    from cosim.runner import write_case
+    from cosim.batch.runner import write_case
+    from cosim.run.closed_loop import run_closed_loop
     from fmu.loading import FmuBlock
 
     scenario = load_scenario("paper-static-helix", {"scenario.duration": 1.0})

@@ -21,7 +21,7 @@ from controllers.path_following import (
     wrap_angle,
 )
 from controllers.trifocal import RoughCalibration, beam_rate, epipolar_crossing, skew
-from cosim.plant import look_at
+from cosim.run.plant import look_at
 
 A1, A2 = 0.4, 0.3  # the paper's gains (1/mm^2, 1/mm)
 

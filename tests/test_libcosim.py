@@ -16,9 +16,9 @@ from libcosimpy.CosimLogging import CosimLogLevel, log_output_level  # noqa: E40
 from libcosimpy.CosimObserver import CosimObserver  # noqa: E402
 from libcosimpy.CosimSlave import CosimLocalSlave  # noqa: E402
 
-from cosim.libcosim_plant import libcosim_plant  # noqa: E402
-from cosim.master import CoSimulation  # noqa: E402
-from cosim.plant import (  # noqa: E402
+from cosim.interop.libcosim_plant import libcosim_plant  # noqa: E402
+from cosim.run.master import CoSimulation  # noqa: E402
+from cosim.run.plant import (  # noqa: E402
     camera_parameters,
     look_at,
     open_plant,

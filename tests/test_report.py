@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from cosim.report import generate_report, read_paper_table
+from cosim.files.report import generate_report, read_paper_table
 
 
 def test_report_puts_both_controllers_beside_the_paper(tmp_path: Path, fmu_dir: Path) -> None:
@@ -26,7 +26,7 @@ def test_report_puts_both_controllers_beside_the_paper(tmp_path: Path, fmu_dir: 
 
 
 def test_controller_docs_are_generated_from_the_declarations() -> None:
-    from cosim.controller_docs import DOCS_PATH, render_controller_docs
+    from cosim.files.controller_docs import DOCS_PATH, render_controller_docs
 
     assert DOCS_PATH.read_text() == render_controller_docs(), (
-        "docs/controllers.md is stale: run python -m cosim.controller_docs")
+        "docs/controllers.md is stale: run python -m cosim.files.controller_docs")

@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim.metrics import METRIC_KEYS, statistics
-from cosim.runner import STATISTICS, _execute, case_name, format_metrics, run_scenario
-from cosim.scenario import SCENARIO_DIR, load_scenario
+from cosim.batch.runner import STATISTICS, _execute, case_name, format_metrics, run_scenario
+from cosim.run.metrics import METRIC_KEYS, statistics
+from cosim.run.scenario import SCENARIO_DIR, load_scenario
 
 HELIX = "paper-static-helix"
 CASE_FILES = ("timeseries.csv", "frames.csv", "summary.json", "paths.png", "errors.png",
@@ -218,7 +218,7 @@ def test_bad_worker_count_is_refused(tmp_path: Path) -> None:
 
 
 def test_runner_imports_without_matplotlib() -> None:
-    code = "import sys, cosim.runner; print('matplotlib' in sys.modules)"
+    code = "import sys, cosim.batch.runner; print('matplotlib' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=60, check=True)
     assert out.stdout.strip() == "False"

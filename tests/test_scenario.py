@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim.scenario import (
+from cosim.run.scenario import (
     SCHEMA,
     ScenarioError,
     list_scenarios,
@@ -18,7 +18,7 @@ from cosim.scenario import (
     parse_override,
     validate,
 )
-from cosim.scene import build_scene, check_fmu_parameters, path_surface_coordinates
+from cosim.run.scene import build_scene, check_fmu_parameters, path_surface_coordinates
 
 SHIPPED = sorted(list_scenarios())
 PAPER_SCENARIOS = {"paper-static-helix", "paper-velocity-sweep", "paper-noise-sweep",

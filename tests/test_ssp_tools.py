@@ -1,8 +1,8 @@
 """The export in independent SSP and FMI tools, run with the very lines docs/export.md shows.
 
 Oracle: our own master (Jacobi scheme, the same FMUs, the scenario's parameters) driven with the
-same mirror commands as each snippet of ``cosim.export_snippets``, which the tests run verbatim
-on a 0.5 s export of paper-static-helix. The tools step Jacobi-style and call the same FMU
+same mirror commands as each snippet of ``cosim.interop.export_snippets``, which the tests run
+verbatim on a 0.5 s export of paper-static-helix. The tools step Jacobi-style and call the same FMU
 binaries with the same inputs; what differs is the last bit of the communication point they pass
 to doStep (ecos and FMPy sum the steps, libcosim converts integer nanoseconds, our master takes
 t0 + k h), which the mirror's slew limit sees. So: Booleans equal, Reals to RTOL = 1e-12
@@ -26,12 +26,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim import export_snippets as snippets
-from cosim.export import MIRROR_INPUTS, export_scenario
-from cosim.master import CoSimulation
-from cosim.plant import open_plant, plant_connections
-from cosim.scenario import load_scenario
-from cosim.scene import build_scene
+from cosim.interop import export_snippets as snippets
+from cosim.interop.export import MIRROR_INPUTS, export_scenario
+from cosim.run.master import CoSimulation
+from cosim.run.plant import open_plant, plant_connections
+from cosim.run.scenario import load_scenario
+from cosim.run.scene import build_scene
 
 SCENARIO, STOP, STEP = "paper-static-helix", 0.5, 0.005
 STEPS = round(STOP / STEP)

@@ -1,4 +1,4 @@
-"""Studies (cosim/study.py): one table whatever the executor, resume, errors, bad files,
+"""Studies (cosim/batch/study.py): one table whatever the executor, resume, errors, bad files,
 analysis."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from cosim.study import (
+from cosim.batch.study import (
     LOG,
     TABLE,
     StudyError,

@@ -13,19 +13,14 @@ import pytest
 
 from controllers.path import PathCurve
 from controllers.vision import (
-    RenderSettings,
     SpotTracker,
-    Surface,
     VisionError,
     detect_spot,
     estimate_stereo_geometry,
     load_path,
     operator_curve,
-    render_stereo,
-    render_view,
     transfer_path,
 )
-from controllers.vision.experiment import path_markers, project_onto_right, true_spot
 from controllers.vision.operator_paths import (
     line_path,
     path_from_mask,
@@ -35,11 +30,19 @@ from controllers.vision.operator_paths import (
     write_mask,
     write_svg,
 )
-from controllers.vision.render import pixel_rays, scene_image
 from controllers.vision.stereo import epipolar_residuals
-from cosim.metrics import project
-from cosim.scenario import load_scenario
-from cosim.scene import build_scene
+from cosim.run.metrics import project
+from cosim.run.scenario import load_scenario
+from cosim.run.scene import build_scene
+from cosim.vision.experiment import path_markers, project_onto_right, true_spot
+from cosim.vision.render import (
+    RenderSettings,
+    Surface,
+    pixel_rays,
+    render_stereo,
+    render_view,
+    scene_image,
+)
 from fmu.loading import FmuBlock
 
 REPO = Path(__file__).resolve().parent.parent

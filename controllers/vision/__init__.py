@@ -1,7 +1,7 @@
-"""Vision for the laser-steering loop (paper Section V-B): synthetic stereo images of the target
-as the camera FMU sees it, laser-spot detection and tracking, F by RANSAC with an uncalibrated
-rectification, ZNCC transfer of an operator's left-image path to the right image, and the
-operator's path files. Units: px and grey levels in images, m in the world frame."""
+"""Vision for the laser-steering loop (paper Section V-B): laser-spot detection and tracking, F
+by RANSAC with an uncalibrated rectification, ZNCC transfer of an operator's left-image path to
+the right image, and the operator's path files. Units: px and grey levels in images. (Synthetic
+images of the co-simulated plant are rendered in ``cosim.vision``.)"""
 
 from controllers.vision.images import VisionError
 from controllers.vision.operator_paths import (
@@ -11,12 +11,10 @@ from controllers.vision.operator_paths import (
                                                sine_path,
                                                spiral_path,
 )
-from controllers.vision.render import RenderSettings, Surface, render_stereo, render_view
 from controllers.vision.spot import SpotDetection, SpotTracker, detect_spot
 from controllers.vision.stereo import StereoGeometry, epipolar_residuals, estimate_stereo_geometry
 from controllers.vision.transfer import PathTransfer, transfer_path
 
-__all__ = ["PathTransfer", "RenderSettings", "SpotDetection", "SpotTracker", "StereoGeometry",
-           "Surface", "VisionError", "detect_spot", "epipolar_residuals",
-           "estimate_stereo_geometry", "line_path", "load_path", "operator_curve",
-           "render_stereo", "render_view", "sine_path", "spiral_path", "transfer_path"]
+__all__ = ["PathTransfer", "SpotDetection", "SpotTracker", "StereoGeometry", "VisionError",
+           "detect_spot", "epipolar_residuals", "estimate_stereo_geometry", "line_path",
+           "load_path", "operator_curve", "sine_path", "spiral_path", "transfer_path"]

@@ -12,11 +12,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from controllers.vision.experiment import path_markers
 from controllers.vision.operator_paths import write_csv, write_mask, write_svg
-from cosim.metrics import project
-from cosim.scenario import load_scenario
-from cosim.scene import build_scene
+from cosim.run.metrics import project
+from cosim.run.scenario import load_scenario
+from cosim.run.scene import build_scene
+from cosim.vision.experiment import path_markers
 from fmu.build import build_fmus
 
 HERE = Path(__file__).resolve().parent

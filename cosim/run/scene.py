@@ -14,8 +14,8 @@ from scipy.optimize import least_squares
 
 from controllers.path import PathCurve
 from controllers.trifocal import RoughCalibration
-from cosim.plant import camera_parameters, look_at, marker_parameters
-from cosim.scenario import Scenario, ScenarioError
+from cosim.run.plant import camera_parameters, look_at, marker_parameters
+from cosim.run.scenario import Scenario, ScenarioError
 from fmu.loading import FmuBlock
 
 __all__ = ["Scene", "build_scene", "path_surface_coordinates"]

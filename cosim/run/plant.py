@@ -11,7 +11,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from cosim.master import Connection
+from cosim.run.master import Connection
 from fmu.loading import FmuBlock
 
 __all__ = [

@@ -1,7 +1,7 @@
 """``docs/controllers.md``: the controllers, their settings, the events they report and the run
 statuses, generated from the registry's declarations (``controllers.registry``) so that the
 reference cannot drift from the code. A test compares the committed file with
-``render_controller_docs()``; ``python -m cosim.controller_docs`` rewrites it."""
+``render_controller_docs()``; ``python -m cosim.files.controller_docs`` rewrites it."""
 
 from __future__ import annotations
 
@@ -10,10 +10,11 @@ from pathlib import Path
 
 from controllers.registry import CONTROLLERS, DEFAULT_CONTROLLER
 from controllers.settings import Setting, declared_settings
+from fmu.build import REPO_ROOT
 
 __all__ = ["DOCS_PATH", "render_controller_docs", "write_controller_docs"]
 
-DOCS_PATH = Path(__file__).resolve().parent.parent / "docs" / "controllers.md"
+DOCS_PATH = REPO_ROOT / "docs" / "controllers.md"
 
 EVENTS = (
     ("lost_left, lost_right", "no spot was detected in that image at this frame; the "
@@ -68,7 +69,7 @@ def render_controller_docs() -> str:
     """The text of docs/controllers.md."""
     lines = ["# Controllers", "",
              "Generated from `controllers/registry.py` and each controller's declared settings "
-             "(`python -m cosim.controller_docs`); do not edit by hand.", "",
+             "(`python -m cosim.files.controller_docs`); do not edit by hand.", "",
              "A scenario picks its controller with `[controller] name = \"...\"` (default "
              f"`{DEFAULT_CONTROLLER}`) and sets that controller's settings in the same table. A "
              "scenario can also carry settings for each controller in a sub-table, e.g. "

@@ -3,8 +3,8 @@ operator's path and compare everything with ground truth (the FMUs and the camer
 
 Ground truth: the path is the scenario's markers (DeformableTarget FMU) projected into the left
 image, or an operator's file; the true right path is each left point's ray cast onto the surface
-and projected into the right camera (``cosim.metrics.project``). The spot is where the true mirror
-(MirrorS334 FMU, made ideal) at the scenario's initial tilts sends the beam on the target
+and projected into the right camera (``cosim.run.metrics.project``). The spot is where the true
+mirror (MirrorS334 FMU, made ideal) at the scenario's initial tilts sends the beam on the target
 (DeformableTarget FMU). The F residual is the RMS symmetric epipolar distance of true
 correspondences on a grid of left pixels every 8 px over the target. Units: px.
 """
@@ -20,13 +20,13 @@ import numpy as np
 from controllers.vision.images import VisionError
 from controllers.vision.operator_paths import operator_curve
 from controllers.vision.overlay import transfer_overlay
-from controllers.vision.render import RenderSettings, Surface, pixel_rays, render_stereo
 from controllers.vision.spot import SpotDetection, detect_spot
 from controllers.vision.stereo import StereoGeometry, epipolar_residuals, estimate_stereo_geometry
 from controllers.vision.transfer import PathTransfer, transfer_path
-from cosim.metrics import project
-from cosim.scenario import Scenario
-from cosim.scene import build_scene
+from cosim.run.metrics import project
+from cosim.run.scenario import Scenario
+from cosim.run.scene import build_scene
+from cosim.vision.render import RenderSettings, Surface, pixel_rays, render_stereo
 from fmu.loading import FmuBlock
 
 __all__ = ["TransferCheck", "check_transfer", "path_markers", "project_onto_right", "true_spot",
@@ -136,7 +136,7 @@ def check_transfer(scenario: Scenario, fmu_paths: dict[str, Path],
     Parameters
     ----------
     scenario : Scenario
-        A loaded scenario (``cosim.scenario.load_scenario``).
+        A loaded scenario (``cosim.run.scenario.load_scenario``).
     fmu_paths : dict
         The built plant FMUs by model name (``fmu.build.build_fmus``).
     path_points : ndarray (n, 2), optional

@@ -29,8 +29,8 @@ from pathlib import Path, PurePosixPath
 
 from lxml import etree
 
-from cosim.master import Connection
-from cosim.plant import MODEL_OF, PLANT_ORDER
+from cosim.run.master import Connection
+from cosim.run.plant import MODEL_OF, PLANT_ORDER
 from fmu.loading import FmuBlock
 
 __all__ = ["SspError", "SspPlant", "SspSystem", "open_ssp_plant", "read_ssp"]

@@ -29,7 +29,7 @@ A study file (TOML) names a base scenario and what to vary::
 A study expands to a list of cases, each an overrides dict with its own seed: case ``i``
 draws from ``numpy.random.SeedSequence(seed, spawn_key=(i,))`` and, when anything is drawn,
 runs with ``scenario.seed`` from the same sequence, so that its result does not depend on the
-executor or the order in which cases finish. Cases run through ``cosim.runner.run_jobs``
+executor or the order in which cases finish. Cases run through ``cosim.batch.runner.run_jobs``
 (the sweep executor); each finished case is appended to ``cases.jsonl`` (one JSON line, then
 fsync), from which ``cases.csv`` is rebuilt in case order. Running a study again into the same
 folder skips the cases already in the log: an interrupted study continues where it stopped.
@@ -58,10 +58,10 @@ from typing import Any
 
 import numpy as np
 
-from cosim.metrics import METRIC_KEYS
-from cosim.results import environment_info, write_atomic, write_json
-from cosim.runner import STATISTICS, run_jobs
-from cosim.scenario import (
+from cosim.batch.runner import STATISTICS, run_jobs
+from cosim.files.results import environment_info, write_atomic, write_json
+from cosim.run.metrics import METRIC_KEYS
+from cosim.run.scenario import (
     PASS_THROUGH,
     SCHEMA,
     Scenario,
@@ -70,12 +70,13 @@ from cosim.scenario import (
     read_named_toml,
     section_fields,
 )
+from fmu.build import REPO_ROOT
 
 __all__ = ["STUDY_DIR", "Study", "StudyError", "analyse_study", "case_at", "expand_cases",
            "format_study", "list_studies", "load_study", "read_cases", "run_study",
            "run_study_case", "study_parameter_plot", "write_cases_table"]
 
-STUDY_DIR = Path(__file__).resolve().parent.parent / "studies"
+STUDY_DIR = REPO_ROOT / "studies"
 LOG, TABLE, SUMMARY, STUDY_RECORD = "cases.jsonl", "cases.csv", "summary.json", "study.json"
 COMPLETED, ERROR = "completed", "error"
 _STUDY_KEYS = {"name": str, "description": str, "scenario": str, "seed": int, "cases": int,
@@ -347,7 +348,7 @@ def run_study_case(scenario_data: dict[str, Any], name: str, case: dict[str, Any
                    metrics: list[str], fmu_dir: str | None) -> dict[str, Any]:
     """One study case, anywhere (a pool process or a Dask worker): plain arguments in, its
     record out. An exception is recorded with status ``error`` and its message."""
-    from cosim.hil import run_case
+    from cosim.run.case import run_case
 
     started = time.perf_counter()
     record = {"index": case["index"], "seed": case["seed"], "sampled": case["sampled"]}
@@ -647,7 +648,7 @@ def _paper_table1(study: Study, records: list[dict]) -> dict[str, Any] | None:
     Table I beside ours."""
     if list(study.grid) != ["controller.alpha1", "controller.alpha2"] or study.draws != 1:
         return None
-    from cosim.report import read_paper_table
+    from cosim.files.report import read_paper_table
 
     paper = {(float(r["alpha1"]), float(r["alpha2"])): (float(r["rms_mm"]) if r["rms_mm"]
                                                        else None)
@@ -689,7 +690,7 @@ def _mean(values: list) -> float | None:
 
 
 def _plots(study: Study, summary: dict, records: list[dict], out_dir: Path) -> None:
-    from cosim.plots import sweep_heatmap_plot
+    from cosim.files.plots import sweep_heatmap_plot
 
     if summary["by_parameter"]:
         study_parameter_plot(summary, out_dir / "parameters.png")
@@ -746,7 +747,7 @@ def study_parameter_plot(summary: Mapping[str, Any], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from cosim.plots import save_figure
+    from cosim.files.plots import save_figure
 
     keys = list(summary["by_parameter"])
     fig, axes = plt.subplots(len(keys), 1, figsize=(8, 2.6 * len(keys)), squeeze=False)

@@ -8,7 +8,7 @@ procedural texture painted on the surface (value noise on the footprint coordina
 with the surface and is the same in both views) with a little Lambertian shading; a missed pixel
 shows a textured backdrop plane behind the target (optional: the table it lies on) or a flat,
 textureless background. The laser spot is an additive isotropic Gaussian blob at the camera's
-projection of the 3D spot (``cosim.metrics.project``, i.e. ``cv2.projectPoints``), then
+projection of the 3D spot (``cosim.run.metrics.project``, i.e. ``cv2.projectPoints``), then
 optional Gaussian blur and sensor noise; the result is an 8-bit grey image.
 
 Units: lengths in m (world frame W), pixels in px, intensities in grey levels (0..255).
@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 from scipy.ndimage import map_coordinates
 
-from cosim.metrics import project
+from cosim.run.metrics import project
 
 __all__ = ["RenderSettings", "Surface", "camera_matrices", "pixel_rays", "render_stereo",
            "render_view", "scene_image", "value_noise"]

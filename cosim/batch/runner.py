@@ -37,11 +37,11 @@ from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Any
 
-from cosim.closed_loop import RunResult
-from cosim.hil import run_case
-from cosim.metrics import METRIC_KEYS
-from cosim.results import environment_info, write_atomic, write_csv, write_json
-from cosim.scenario import Scenario, list_scenarios, load_scenario
+from cosim.files.results import environment_info, write_atomic, write_csv, write_json
+from cosim.run.case import run_case
+from cosim.run.closed_loop import RunResult
+from cosim.run.metrics import METRIC_KEYS
+from cosim.run.scenario import Scenario, list_scenarios, load_scenario
 from fmu.build import build_fmus
 
 __all__ = ["STATISTICS", "case_name", "case_summary", "describe_scenarios", "format_metrics",
@@ -155,7 +155,7 @@ def _metric_table(metrics: Mapping[str, Mapping[str, float]] | None) -> dict[str
 
 def write_case(result: RunResult, scenario: Scenario, out_dir: Path) -> dict[str, Any]:
     """Write a finished run's CSVs, plots and (last) ``summary.json``; return the summary."""
-    from cosim.plots import closed_loop_plots
+    from cosim.files.plots import closed_loop_plots
 
     out_dir = Path(out_dir)
     summary = case_summary(result, scenario)
@@ -259,7 +259,7 @@ def _run_sweep(scenario: Scenario, fmu_paths: dict[str, Path], out_dir: Path,
     summary = {"scenario": _scenario_record(scenario), "sweep": dict(scenario.data["sweep"]),
                "cases": records, "environment": environment_info()}
     write_sweep_table(out_dir / "table.csv", summary)
-    from cosim.plots import sweep_plots
+    from cosim.files.plots import sweep_plots
 
     sweep_plots(summary, out_dir)
     _write_summary(out_dir / "summary.json", summary)

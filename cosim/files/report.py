@@ -19,13 +19,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from cosim.results import environment_info, write_atomic
-from cosim.runner import run_scenario
-from cosim.scenario import load_scenario
+from cosim.batch.runner import run_scenario
+from cosim.files.results import environment_info, write_atomic
+from cosim.run.scenario import load_scenario
+from fmu.build import REPO_ROOT
 
 __all__ = ["FAMILIES", "PAPER_TABLES", "SECTIONS", "generate_report", "read_paper_table"]
 
-PAPER_TABLES = Path(__file__).resolve().parent.parent / "docs" / "paper-tables"
+PAPER_TABLES = REPO_ROOT / "docs" / "paper-tables"
 CONTROLLERS = ("paper", "learned-jacobian")
 LABEL = {"paper": "paper's law", "learned-jacobian": "learned Jacobian"}
 BENCH = (("bench-chip", None), ("bench-chip-sigma", "sigma"), ("bench-chip-leo", "leo"))
@@ -333,7 +334,7 @@ def _static(runs: _Runs, family: Family) -> list[str]:
 
 
 def _figures(runs: _Runs, figures: Path) -> list[str]:
-    from cosim.report_plots import speed_overlay_plot, table1_heatmaps
+    from cosim.files.report_plots import speed_overlay_plot, table1_heatmaps
 
     lines = []
     speed = {(f.key, c): runs.done.get(f"{f.key}/table2/{c}") for f in FAMILIES

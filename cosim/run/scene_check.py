@@ -3,7 +3,7 @@ many mm is a pixel, and how far does the beam stay from the plane through the mi
 and both camera centres (where the two view planes coincide and the trifocal law breaks)?
 
 The target FMU is stepped through the run at the frame rate; markers are projected with the
-cameras' OpenCV model (``cosim.metrics.project``).
+cameras' OpenCV model (``cosim.run.metrics.project``).
 """
 
 from __future__ import annotations
@@ -15,9 +15,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from cosim.metrics import project
-from cosim.scenario import Scenario
-from cosim.scene import build_scene
+from cosim.run.metrics import project
+from cosim.run.scenario import Scenario
+from cosim.run.scene import build_scene
 from fmu.loading import FmuBlock
 
 __all__ = ["SceneCheck", "check_scene"]

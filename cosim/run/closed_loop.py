@@ -15,8 +15,8 @@ import numpy as np
 
 from controllers.protocol import Command, Controller, ControllerContext, Observation
 from controllers.registry import make_controller
-from cosim.master import Block, CoSimulation
-from cosim.metrics import (
+from cosim.run.master import Block, CoSimulation
+from cosim.run.metrics import (
     METRIC_KEYS,
     TRACKING_WINDOW,
     frame_errors,
@@ -24,9 +24,9 @@ from cosim.metrics import (
     project,
     summarize,
 )
-from cosim.plant import marker_count_of, open_plant, plant_connections
-from cosim.scenario import Scenario
-from cosim.scene import Scene, build_scene
+from cosim.run.plant import marker_count_of, open_plant, plant_connections
+from cosim.run.scenario import Scenario
+from cosim.run.scene import Scene, build_scene
 from hardware_bridge.errors import BridgeError
 
 __all__ = ["RunResult", "run_closed_loop"]

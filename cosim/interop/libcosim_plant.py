@@ -7,7 +7,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-from cosim.plant import MODEL_OF, PLANT_ORDER, plant_connections
+from cosim.run.plant import MODEL_OF, PLANT_ORDER, plant_connections
 
 __all__ = ["LibcosimPlant", "libcosim_plant"]
 

@@ -20,11 +20,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from cosim.results import write_atomic  # noqa: E402
+from cosim.files.results import write_atomic  # noqa: E402
 
 if TYPE_CHECKING:
-    from cosim.closed_loop import RunResult
-    from cosim.scenario import Scenario
+    from cosim.run.closed_loop import RunResult
+    from cosim.run.scenario import Scenario
 
 __all__ = [
     "closed_loop_plots",

@@ -31,7 +31,7 @@ With ``bake_parameters`` the FMUs are rebuilt with the scenario's values as thei
 (``PinholeCamera_left.fmu``, ``PinholeCamera_right.fmu``). The parameter sets are written in
 either case. The scenario is checked against the FMUs before anything is written, and the
 folder is built under a temporary sibling name and renamed at the end: complete or absent.
-``write_export_docs`` (``cosim.export_docs``) generates ``docs/export.md``.
+``write_export_docs`` (``cosim.interop.export_docs``) generates ``docs/export.md``.
 """
 
 from __future__ import annotations
@@ -48,11 +48,11 @@ from xml.sax.saxutils import quoteattr
 
 from fmpy import read_model_description
 
-from cosim.master import Connection
-from cosim.plant import MODEL_OF, PLANT_ORDER, marker_count_of, plant_connections
-from cosim.scenario import Scenario, ScenarioError, load_scenario
-from cosim.scene import build_scene, check_fmu_parameters
-from fmu.build import MODEL_NAMES, build_fmu, build_fmus, default_build_dir
+from cosim.run.master import Connection
+from cosim.run.plant import MODEL_OF, PLANT_ORDER, marker_count_of, plant_connections
+from cosim.run.scenario import Scenario, ScenarioError, load_scenario
+from cosim.run.scene import build_scene, check_fmu_parameters
+from fmu.build import MODEL_NAMES, REPO_ROOT, build_fmu, build_fmus, default_build_dir
 from fmu.spec import UNITS
 
 __all__ = [
@@ -89,7 +89,7 @@ PLANT_OUTPUTS = (*((cam, v) for cam in ("left", "right")
                    for v in ("spot_u", "spot_v", "spot_visible")),
                  ("mirror", "angle_a"), ("mirror", "angle_b"), ("mirror", "saturated"))
 COMPONENTS_SUFFIX = ".components.ssp"
-DOCS_PATH = Path(__file__).resolve().parent.parent / "docs" / "export.md"
+DOCS_PATH = REPO_ROOT / "docs" / "export.md"
 _SSP_KIND = {"input": "input", "output": "output", "parameter": "parameter"}
 _BASE_UNIT_KEYS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
 
@@ -609,8 +609,8 @@ def export_scenario(scenario: Scenario | str | Path, out: Path, *, bake_paramete
 # ------------------------------------------------------------------------------- docs
 
 def render_export_docs(fmu_paths: Mapping[str, Path] | None = None) -> str:
-    """The text of ``docs/export.md`` (see ``cosim.export_docs``)."""
-    from cosim.export_docs import render_export_docs as render
+    """The text of ``docs/export.md`` (see ``cosim.interop.export_docs``)."""
+    from cosim.interop.export_docs import render_export_docs as render
 
     return render(fmu_paths)
 
@@ -618,6 +618,6 @@ def render_export_docs(fmu_paths: Mapping[str, Path] | None = None) -> str:
 def write_export_docs(path: Path | None = None,
                       fmu_paths: Mapping[str, Path] | None = None) -> Path:
     """Write ``docs/export.md`` (or ``path``) from the FMUs' model descriptions."""
-    from cosim.export_docs import write_export_docs as write
+    from cosim.interop.export_docs import write_export_docs as write
 
     return write(path, fmu_paths)

@@ -21,6 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from fmu.build import REPO_ROOT
+
 __all__ = ["environment_info", "write_atomic", "write_csv", "write_json"]
 
 PACKAGES = ("lasersteer", "fmpy", "numpy", "scipy", "control", "opencv-python-headless",
@@ -65,7 +67,7 @@ def write_json(path: Path, content: Mapping[str, Any]) -> None:
 
 
 def _git_commit() -> str | None:
-    root = Path(__file__).resolve().parent.parent
+    root = REPO_ROOT
     try:
         out = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
                              text=True, timeout=5)

@@ -16,9 +16,9 @@ from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
-from cosim.closed_loop import RunResult, run_closed_loop
-from cosim.scenario import Scenario, ScenarioError
-from cosim.scene import Scene
+from cosim.run.closed_loop import RunResult, run_closed_loop
+from cosim.run.scenario import Scenario, ScenarioError
+from cosim.run.scene import Scene
 from hardware_bridge.address import Address
 from hardware_bridge.address import parse_address as parse_controller_address
 from hardware_bridge.emulator_process import emulator_process

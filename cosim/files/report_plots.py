@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.plots import plt, save_figure
+from cosim.files.plots import plt, save_figure
 
 __all__ = ["speed_overlay_plot", "table1_heatmaps"]
 

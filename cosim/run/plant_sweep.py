@@ -11,8 +11,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from cosim.master import CoSimulation
-from cosim.plant import (
+from cosim.files.results import environment_info, write_csv, write_json
+from cosim.run.master import CoSimulation
+from cosim.run.plant import (
     PLANT_ORDER,
     camera_parameters,
     look_at,
@@ -21,7 +22,6 @@ from cosim.plant import (
     open_plant,
     plant_connections,
 )
-from cosim.results import environment_info, write_csv, write_json
 from fmu.build import build_fmus
 
 __all__ = ["PlantSweep", "run_plant_sweep"]
@@ -151,7 +151,7 @@ def run_plant_sweep(out_dir: Path, sweep: PlantSweep | None = None,
     ``out_dir`` receives ``timeseries.csv``, ``summary.json`` (scenario, metrics, versions)
     and ``plant_sweep.png``.
     """
-    from cosim.plots import plant_sweep_plot
+    from cosim.files.plots import plant_sweep_plot
 
     sweep = sweep or PlantSweep()
     fmu_paths = build_fmus(fmu_dir)

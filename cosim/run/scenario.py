@@ -18,10 +18,11 @@ from typing import Any
 
 from controllers.registry import CONTROLLERS, DEFAULT_CONTROLLER, controller_settings
 from controllers.settings import Setting
+from fmu.build import REPO_ROOT
 
 __all__ = ["SCENARIO_DIR", "Scenario", "ScenarioError", "list_scenarios", "load_scenario"]
 
-SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+SCENARIO_DIR = REPO_ROOT / "scenarios"
 
 
 class ScenarioError(ValueError):

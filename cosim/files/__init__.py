@@ -1,0 +1,1 @@
+"""Files and figures: result writers, plots, the report, generated docs."""
