@@ -1,8 +1,9 @@
 """Load and drive one FMU instance through FMPy: the choke point for every FMI call we make.
 
-``FmuBlock`` wraps ``fmpy.fmi2.FMU2Slave`` with name-based access, batched value references,
-log capture and typed errors, so that the master, the tests and the benchmarks never deal with
-value references or ctypes arrays.
+``FmuBlock`` drives an instance of an FMU loaded through ``fmpy.fmi2.FMU2Slave`` with name-based
+access, batched value references, log capture and typed errors, so that the master, the tests
+and the benchmarks never deal with value references or ctypes arrays. Each FMU file is read,
+unpacked and its library loaded once per process (``loaded_fmu``); its instances share them.
 
 Every FMI function that returns a status is called on the raw ctypes function of the loaded
 library and its status goes through one check, ``FmuBlock._check``: fmi2Discard raises
@@ -14,7 +15,9 @@ is not fmi2OK or a call logger is set, so the hot path costs one comparison per 
 
 from __future__ import annotations
 
+import atexit
 import ctypes
+import pathlib
 import shutil
 import tempfile
 from collections.abc import Callable, Mapping, Sequence
@@ -36,7 +39,8 @@ from fmpy.fmi2 import (
     fmi2ValueReference,
 )
 
-__all__ = ["CallLogger", "FmuBlock", "FmuCallError", "FmuDiscard", "LogMessage"]
+__all__ = ["CallLogger", "FmuBlock", "FmuCallError", "FmuDiscard", "LoadedFmu", "LogMessage",
+           "loaded_fmu"]
 
 Value = float | int | bool
 _STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
@@ -52,6 +56,37 @@ _libc = ctypes.CDLL(None)
 _libc.calloc.restype = ctypes.c_void_p
 _libc.calloc.argtypes = [ctypes.c_size_t, ctypes.c_size_t]
 _libc.free.argtypes = [ctypes.c_void_p]
+
+
+@dataclass(frozen=True)
+class LoadedFmu:
+    """An FMU file read, unpacked and its library loaded (shared by all its instances)."""
+
+    model_description: object
+    variables: dict[str, object]
+    unzip_dir: str
+    dll: object                  # the library's raw ctypes functions, argtypes set by FMPy
+    library: FMU2Slave           # keeps the library loaded
+
+
+_LOADED: dict[tuple[str, int, int], LoadedFmu] = {}
+
+
+def loaded_fmu(fmu_path: str | Path) -> LoadedFmu:
+    """The FMU at ``fmu_path``, read and loaded once per process (again if the file changes)."""
+    path = Path(fmu_path).resolve()
+    stat = path.stat()
+    key = (str(path), stat.st_mtime_ns, stat.st_size)
+    if key not in _LOADED:
+        description = read_model_description(str(path))
+        unzip_dir = extract(str(path), tempfile.mkdtemp(prefix="lasersteer-fmu-"))
+        atexit.register(shutil.rmtree, unzip_dir, True)
+        library = FMU2Slave(guid=description.guid, unzipDirectory=unzip_dir,
+                            modelIdentifier=description.coSimulation.modelIdentifier,
+                            instanceName=path.stem)
+        _LOADED[key] = LoadedFmu(description, {v.name: v for v in description.modelVariables},
+                                 unzip_dir, library.dll, library)
+    return _LOADED[key]
 
 
 @dataclass(frozen=True)
@@ -109,22 +144,20 @@ class FmuBlock:
                  call_logger: CallLogger | None = None):
         self.fmu_path = Path(fmu_path)
         self.instance_name = instance_name
-        self.model_description = read_model_description(str(self.fmu_path))
-        self.variables = {v.name: v for v in self.model_description.modelVariables}
+        loaded = loaded_fmu(self.fmu_path)
+        self.model_description = loaded.model_description
+        self.variables = loaded.variables
         self.parameters = dict(parameters or {})
         self.messages: list[LogMessage] = []
         self._check_names(self.parameters)
-        self._unzip_dir = extract(str(self.fmu_path), tempfile.mkdtemp(prefix="lasersteer-fmu-"))
-        self._slave = FMU2Slave(
-            guid=self.model_description.guid,
-            unzipDirectory=self._unzip_dir,
-            modelIdentifier=self.model_description.coSimulation.modelIdentifier,
-            instanceName=instance_name,
-        )
+        self._dll = loaded.dll  # raw ctypes functions (FMPy set their argtypes)
         self._callbacks = self._make_callbacks()
-        self._slave.instantiate(callbacks=self._callbacks, loggingOn=debug_logging)
-        self._component = self._slave.component
-        self._dll = self._slave.dll  # raw ctypes functions (FMPy set their argtypes)
+        resources = pathlib.Path(loaded.unzip_dir, "resources").as_uri()
+        self._component = self._dll.fmi2Instantiate(
+            instance_name.encode(), 1, self.model_description.guid.encode(),  # fmi2CoSimulation
+            resources.encode(), ctypes.byref(self._callbacks), 0, int(debug_logging))
+        if not self._component:
+            raise FmuCallError(instance_name, "fmi2Instantiate", "error", self.messages)
         self.call_logger = call_logger
         self.time = 0.0
 
@@ -202,11 +235,10 @@ class FmuBlock:
         self._call("fmi2Reset")
 
     def close(self) -> None:
-        """Free the instance and remove its unpacked files."""
-        if self._slave is not None:
-            self._slave.freeInstance()
-            self._slave = None
-            shutil.rmtree(self._unzip_dir, ignore_errors=True)
+        """Free the instance (the loaded FMU stays, for the next instance)."""
+        if self._component is not None:
+            self._dll.fmi2FreeInstance(self._component)
+            self._component = None
 
     def __enter__(self) -> FmuBlock:
         return self
@@ -264,7 +296,7 @@ class FmuBlock:
     def writer(self, names: Sequence[str]) -> Callable[[Sequence[Value]], None]:
         """A fast setter of ``names`` (any types), with its ctypes arrays built once."""
         self._check_names(names)
-        dll = self._slave.dll  # raw ctypes functions: they return the status, and are faster
+        dll = self._dll  # raw ctypes functions: they return the status, and are faster
         setters = {"Real": dll.fmi2SetReal, "Integer": dll.fmi2SetInteger,
                    "Boolean": dll.fmi2SetBoolean}
         groups = [(setters[kind], vrs, len(positions), np.ctypeslib.as_array(values),
@@ -285,7 +317,7 @@ class FmuBlock:
     def _groups(self, names: Sequence[str]) -> list[tuple[tuple, str]]:
         """Per variable type: (getter, vr array, value array, positions in names), type."""
         ctype = {"Real": fmi2Real, "Integer": fmi2Integer, "Boolean": fmi2Boolean}
-        dll = self._slave.dll  # raw ctypes functions: they return the status, and are faster
+        dll = self._dll  # raw ctypes functions: they return the status, and are faster
         getters = {"Real": dll.fmi2GetReal, "Integer": dll.fmi2GetInteger,
                    "Boolean": dll.fmi2GetBoolean}
         groups = []

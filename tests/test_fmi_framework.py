@@ -100,7 +100,7 @@ def test_refused_set_changes_nothing(mirror_fmu: Path) -> None:
         block.initialize()
         with pytest.raises(FmuCallError):
             block.set({"target_a": 0.01, "target_b": float("inf")})
-        block._slave.reset()
+        block.reset()
         block.initialize()
         assert block.get(["angle_a"])[0] == 0.0
 

@@ -13,13 +13,13 @@ from pathlib import Path
 
 import numpy as np
 
-from controllers.protocol import Command, Controller, ControllerContext, Observation
+from controllers.protocol import Controller, ControllerContext, Observation
 from controllers.registry import make_controller
 from cosim.run.master import Block, CoSimulation
 from cosim.run.metrics import (
     METRIC_KEYS,
     TRACKING_WINDOW,
-    frame_errors,
+    GroundTruth,
     path_coverage,
     project,
     summarize,
@@ -191,6 +191,8 @@ class _FrameLoop:
             ["target_a", "target_b", "velocity_a", "velocity_b"])
         self.controller = _controller(scenario, scene)
         self.frames: list[dict] = []
+        self.markers: list[np.ndarray] = []               # each frame's markers (m)
+        self.truth = GroundTruth({s: scene.parameters[s] for s in SIDES})
         self.events: dict[str, int] = {}
         self.references: dict[str, dict[str, np.ndarray]] = {}
         self.pending: list[tuple[int, list[float]]] = []   # (master step, command)
@@ -209,12 +211,14 @@ class _FrameLoop:
             self.references["first"] = _reference(markers, self.scene)
             self.window = _tracking_window(markers, self.scene)
         self.references["last"] = _reference(markers, self.scene)
-        record = _frame_record(time, command, spot, markers, self.scene, self.hint,
-                               self.window)
+        record = {"time": time, **self.truth.track(spot, markers, self.hint, self.window),
+                  **command.diagnostics, "spot_x": float(spot[0]), "spot_y": float(spot[1]),
+                  "spot_z": float(spot[2])}
         if command.finished:  # at the end: not path following, but where the path ended
             self.end = (record["path_sigma"], record["path_distance_mm"])
             return "finished"
         self.frames.append(record)
+        self.markers.append(markers)
         self.hint = record["path_sigma"]
         if record["e_w_mm"] > LOST_ERROR_MM:
             return "lost"
@@ -236,20 +240,6 @@ def _tracking_window(markers: np.ndarray, scene: Scene) -> float:
     return max(TRACKING_WINDOW, 4.0 * step)
 
 
-def _frame_record(time: float, command: Command, spot: np.ndarray, markers: np.ndarray,
-                  scene: Scene, hint: float | None, window: float) -> dict:
-    """Ground truth at a frame (errors, the true spot in each image, its place along the
-    path), and controller values."""
-    cameras = {s: scene.parameters[s] for s in SIDES}
-    record = {"time": time, **frame_errors(spot, markers, cameras, hint, window),
-              **command.diagnostics}
-    for side in SIDES:
-        u, v = project(spot[None, :], cameras[side])[0][0]
-        record[f"true_{side}_u"], record[f"true_{side}_v"] = float(u), float(v)
-    record.update({f"spot_{a}": float(x) for a, x in zip("xyz", spot, strict=True)})
-    return record
-
-
 def _reference(markers: np.ndarray, scene: Scene) -> dict[str, np.ndarray]:
     """The reference path at a frame: markers in the world (N, 3) and in each image (N, 2)."""
     return {"world": markers.copy(),
@@ -260,6 +250,9 @@ def _result(outcome: str, series: dict, loop: _FrameLoop, scene: Scene,
             scenario: Scenario, message: str = "") -> RunResult:
     settings = scenario["scenario"]
     table = _frame_table(loop.frames, series, scene)
+    if loop.frames:  # the image errors of all frames at once, after the run
+        spots = np.column_stack([table[f"spot_{a}"] for a in "xyz"])
+        table.update(loop.truth.image_errors(spots, loop.markers))
     whole, converged = summarize(table, table["time"], settings["settle_time"])
     coverage = 0.0
     if loop.frames:

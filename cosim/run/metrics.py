@@ -19,8 +19,8 @@ from scipy.interpolate import CubicSpline
 
 from controllers.path import PathCurve
 
-__all__ = ["METRIC_KEYS", "frame_errors", "path_coverage", "path_position", "statistics",
-           "summarize"]
+__all__ = ["METRIC_KEYS", "GroundTruth", "frame_errors", "path_coverage", "path_position",
+           "statistics", "summarize"]
 
 METRIC_KEYS = ("e_L_px", "e_R_px", "e_L_mm", "e_R_mm", "e_w_mm", "speed_mm_s")
 TRACKING_WINDOW = 3.0    # markers: how far the followed branch may move between two frames
@@ -46,6 +46,22 @@ def _dense_path(markers: np.ndarray, samples: int = 16) -> tuple[np.ndarray, np.
     return CubicSpline(sigma, markers, axis=0)(fine), fine
 
 
+class _Polyline:
+    """A dense polyline of the path with its segments prepared for distance queries."""
+
+    def __init__(self, markers: np.ndarray):
+        points, self.fine = _dense_path(markers)
+        self.start, self.along = points[:-1], np.diff(points, axis=0)
+        self.length2 = np.einsum("ij,ij->i", self.along, self.along)
+        self.dfine = np.diff(self.fine)
+
+    def distances(self, point: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Distance (m) from a point to each segment, and the parameter of each foot."""
+        t = np.clip(np.einsum("ij,ij->i", point - self.start, self.along) / self.length2, 0, 1)
+        foot = self.start + t[:, None] * self.along
+        return np.linalg.norm(foot - point, axis=1), self.fine[:-1] + t * self.dfine
+
+
 def _segment_distances(point: np.ndarray, polyline: np.ndarray,
                        fine: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Distance (m) from a point to each polyline segment, and the parameter of each foot."""
@@ -62,18 +78,70 @@ def distance_to_curve_3d(point: np.ndarray, markers: np.ndarray, samples: int = 
     return float(np.min(distances))
 
 
-def path_position(point: np.ndarray, markers: np.ndarray, hint: float | None,
-                  window: float = TRACKING_WINDOW) -> tuple[float, float, float]:
-    """Where a point is along the 3D path: the distance (m) to the whole curve (e_w), and the
-    parameter (marker-index units) and distance (m) of its closest point on the branch
-    followed so far: within ``window`` of ``hint`` (the whole curve when ``hint`` is None)."""
-    distances, feet = _segment_distances(point, *_dense_path(markers))
+def _position(distances: np.ndarray, feet: np.ndarray, hint: float | None,
+              window: float) -> tuple[float, float, float]:
     best = int(np.argmin(distances))
     if hint is None:
         return float(distances[best]), float(feet[best]), float(distances[best])
     near = np.abs(feet - hint) <= window
     tracked = int(np.flatnonzero(near)[np.argmin(distances[near])]) if near.any() else best
     return float(distances[best]), float(feet[tracked]), float(distances[tracked])
+
+
+def path_position(point: np.ndarray, markers: np.ndarray, hint: float | None,
+                  window: float = TRACKING_WINDOW) -> tuple[float, float, float]:
+    """Where a point is along the 3D path: the distance (m) to the whole curve (e_w), and the
+    parameter (marker-index units) and distance (m) of its closest point on the branch
+    followed so far: within ``window`` of ``hint`` (the whole curve when ``hint`` is None)."""
+    return _position(*_segment_distances(point, *_dense_path(markers)), hint, window)
+
+
+class GroundTruth:
+    """The ground-truth metrics of one run: per frame in the loop what the loop needs (e_w for
+    the lost check, the spot's place along the path for coverage), the image errors for all
+    frames after the run. What does not change (a static target's path) is built once.
+
+    Parameters
+    ----------
+    cameras : dict
+        The true cameras' parameters (PinholeCamera FMU parameters) by side.
+    """
+
+    def __init__(self, cameras: dict[str, dict]):
+        self.cameras = cameras
+        self._key: bytes | None = None
+        self._polyline: _Polyline | None = None
+
+    def _geometry(self, markers: np.ndarray) -> _Polyline:
+        key = markers.tobytes()
+        if key != self._key:
+            self._key, self._polyline = key, _Polyline(markers)
+        return self._polyline
+
+    def track(self, spot: np.ndarray, markers: np.ndarray, hint: float | None,
+              window: float = TRACKING_WINDOW) -> dict[str, float]:
+        """e_w (mm), ``path_sigma`` and ``path_distance_mm`` at one frame (see path_position)."""
+        e_w, sigma, tracked = _position(*self._geometry(markers).distances(spot), hint, window)
+        return {"e_w_mm": e_w * 1e3, "path_sigma": sigma, "path_distance_mm": tracked * 1e3}
+
+    def image_errors(self, spots: np.ndarray, markers: list[np.ndarray]) -> dict[str, np.ndarray]:
+        """e_L, e_R (px, mm) and the true spot's pixels in each image, for every frame: spots
+        (n, 3) and each frame's markers (N, 3), in m."""
+        out: dict[str, np.ndarray] = {}
+        for side, key in (("left", "L"), ("right", "R")):
+            camera = self.cameras[side]
+            pixels, depth = project(spots, camera)
+            curves: dict[bytes, PathCurve] = {}
+            errors = np.empty(len(spots))
+            for k, frame_markers in enumerate(markers):
+                index = frame_markers.tobytes()
+                if index not in curves:
+                    curves = {index: PathCurve(project(frame_markers, camera)[0])}
+                errors[k] = abs(curves[index].closest(pixels[k]).distance)
+            out[f"e_{key}_px"] = errors
+            out[f"e_{key}_mm"] = errors * depth / camera["fx"] * 1e3
+            out[f"true_{side}_u"], out[f"true_{side}_v"] = pixels[:, 0], pixels[:, 1]
+        return out
 
 
 def path_coverage(sigmas: np.ndarray, distances_mm: np.ndarray, markers: np.ndarray,
@@ -100,15 +168,10 @@ def frame_errors(spot: np.ndarray, markers: np.ndarray, cameras: dict[str, dict]
     """e_L, e_R (px, mm) and e_w (mm) for one instant: spot (3,) and markers (N, 3) in m; and
     the spot's place along the branch of the path it follows (``path_sigma``, markers, from
     ``hint``, the previous frame's) and its distance to that branch (``path_distance_mm``)."""
-    e_w, sigma, tracked = path_position(spot, markers, hint, window)
-    out = {"e_w_mm": e_w * 1e3, "path_sigma": sigma, "path_distance_mm": tracked * 1e3}
-    for side, key in (("left", "L"), ("right", "R")):
-        marker_px, _ = project(markers, cameras[side])
-        spot_px, depth = project(spot[None, :], cameras[side])
-        error_px = abs(PathCurve(marker_px).closest(spot_px[0]).distance)
-        out[f"e_{key}_px"] = error_px
-        out[f"e_{key}_mm"] = error_px * depth[0] / cameras[side]["fx"] * 1e3
-    return out
+    truth = GroundTruth(cameras)
+    images = truth.image_errors(spot[None, :], [markers])
+    return {**truth.track(spot, markers, hint, window),
+            **{k: float(v[0]) for k, v in images.items() if k.startswith("e_")}}
 
 
 def statistics(values: np.ndarray) -> dict[str, float]:

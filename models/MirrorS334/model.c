@@ -142,7 +142,12 @@ void model_initialize(ModelInstance *inst) {
     push_command(inst);
 }
 
-fmi2Real model_max_internal_step(const ModelInstance *inst) { return inst->d.v.internal_step; }
+/* An ideal mirror without delay follows the slewed set-point exactly: one sub-step per doStep
+ * gives the same tilts (the inputs are held over the step); otherwise the internal step. */
+fmi2Real model_max_internal_step(const ModelInstance *inst) {
+    const Variables *v = &inst->d.v;
+    return v->ideal && v->delay == 0.0 ? 0.0 : v->internal_step;
+}
 
 /* Moves one axis' set-point toward its target at the commanded slew rate. */
 static double slew(double setpoint, double target, double velocity, double dt) {
