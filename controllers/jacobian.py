@@ -87,13 +87,23 @@ class ImageJacobianEstimator:
         """A frame without data (spot not seen): the window still moves on."""
         self._push(None)
 
-    def _regressor(self, u: np.ndarray, age: int) -> list[float]:
-        row = [u[0], u[1]]
-        if self.trend:
-            row += [age * u[0], age * u[1]]
-        if self.drift:
-            row.append(1.0)
-        return row
+    def _regressors(self) -> tuple[np.ndarray, np.ndarray]:
+        """The window's regressors (frames with data, size) and displacements (frames, 2)."""
+        last = len(self.frames) - 1
+        rows, values = [], []
+        for k, item in enumerate(self.frames):
+            if item is None:
+                continue
+            u, age = item[0], k - last
+            row = [u[0], u[1]]
+            if self.trend:
+                row += [age * u[0], age * u[1]]
+            if self.drift:
+                row.append(1.0)
+            rows.append(row)
+            values.append(item[1])
+        size = 2 + 2 * self.trend + self.drift
+        return np.array(rows).reshape(len(rows), size), np.array(values).reshape(len(values), 2)
 
     def estimate(self, seed: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """J at the latest frame and J + J' at the next one (2x2, px/rad), and c (2,, px per
@@ -104,13 +114,10 @@ class ImageJacobianEstimator:
             normal[2:4, 2:4] = self.trend_weight * np.eye(2)
         rhs = np.zeros((size, 2))
         rhs[:2] = self.seed_weight * (np.asarray(seed, float) * self.tilt_scale).T
-        last = len(self.frames) - 1
-        for k, item in enumerate(self.frames):
-            if item is None:
-                continue
-            x = np.array(self._regressor(item[0], k - last))
-            normal += np.outer(x, x)
-            rhs += np.outer(x, item[1])
+        x, dp = self._regressors()
+        if len(x):
+            normal += x.T @ x
+            rhs += x.T @ dp
         theta = np.linalg.solve(normal, rhs).T        # (2, size): rows of [J, J', c]
         latest = theta[:, :2] / self.tilt_scale
         rate = theta[:, 2:4] / self.tilt_scale if self.trend else 0.0

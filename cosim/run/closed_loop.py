@@ -199,6 +199,7 @@ class _FrameLoop:
         self.hint = 0.0                        # the path begins at its first point
         self.window = TRACKING_WINDOW
         self.end: tuple[float, float] | None = None   # (path_sigma, path_distance_mm)
+        self.last_markers: np.ndarray | None = None
 
     def frame(self, time: float, apply_at: int) -> str:
         """One frame; returns ``running``, ``finished`` (end of path) or ``lost``."""
@@ -210,7 +211,7 @@ class _FrameLoop:
         if first:
             self.references["first"] = _reference(markers, self.scene)
             self.window = _tracking_window(markers, self.scene)
-        self.references["last"] = _reference(markers, self.scene)
+        self.last_markers = markers
         record = {"time": time, **self.truth.track(spot, markers, self.hint, self.window),
                   **command.diagnostics, "spot_x": float(spot[0]), "spot_y": float(spot[1]),
                   "spot_z": float(spot[2])}
@@ -249,6 +250,8 @@ def _reference(markers: np.ndarray, scene: Scene) -> dict[str, np.ndarray]:
 def _result(outcome: str, series: dict, loop: _FrameLoop, scene: Scene,
             scenario: Scenario, message: str = "") -> RunResult:
     settings = scenario["scenario"]
+    if loop.last_markers is not None:
+        loop.references["last"] = _reference(loop.last_markers, scene)
     table = _frame_table(loop.frames, series, scene)
     if loop.frames:  # the image errors of all frames at once, after the run
         spots = np.column_stack([table[f"spot_{a}"] for a in "xyz"])

@@ -21,7 +21,12 @@ Scheme = Literal["gauss-seidel", "jacobi"]
 
 
 class Block(Protocol):
-    """What the master needs of a plant block (``fmu.loading.FmuBlock`` is one)."""
+    """What the master needs of a plant block (``fmu.loading.FmuBlock`` is one).
+
+    A block may also have ``reads_inputs(t, h) -> bool``: whether it uses its inputs in the step
+    from ``t`` by ``h`` (a camera only when it takes a frame); the master then writes its inputs
+    only for those steps (and always during initialization).
+    """
 
     instance_name: str
 
@@ -179,9 +184,10 @@ class CoSimulation:
     def step(self) -> float:
         """One communication step of all blocks; returns the new time (s)."""
         t, h = self.time, self.step_size
+        reading = [name for name in self.order if self._reads_inputs(name, t, h)]
         if self.scheme == "jacobi":
             # read every output before writing any input: direct feedthrough must not leak
-            pending = [(transfer, transfer.read()) for name in self.order
+            pending = [(transfer, transfer.read()) for name in reading
                        for transfer in self._transfers[name]]
             for transfer, values in pending:
                 transfer.write(values)
@@ -189,13 +195,18 @@ class CoSimulation:
                 self.blocks[name].do_step(t, h)
         else:
             for name in self.order:
-                for transfer in self._transfers[name]:
-                    transfer()
+                if name in reading:
+                    for transfer in self._transfers[name]:
+                        transfer()
                 self.blocks[name].do_step(t, h)
         self.steps += 1
         for recorder in self._recorders:
             recorder.sample(self.time)
         return self.time
+
+    def _reads_inputs(self, name: str, t: float, h: float) -> bool:
+        reads = getattr(self.blocks[name], "reads_inputs", None)
+        return reads is None or reads(t, h)
 
     def close(self) -> None:
         for block in self.blocks.values():

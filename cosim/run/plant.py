@@ -5,6 +5,7 @@ Instance names, wiring and scene helpers shared by every scenario, the tests and
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -12,7 +13,7 @@ import cv2
 import numpy as np
 
 from cosim.run.master import Connection
-from fmu.loading import FmuBlock
+from fmu.loading import FmuBlock, loaded_fmu
 
 __all__ = [
     "PLANT_ORDER",
@@ -44,19 +45,54 @@ def plant_connections(marker_count: int) -> list[Connection]:
 
 def marker_count_of(fmu_path: Path) -> int:
     """N, the number of markers compiled into a target or camera FMU."""
-    from fmpy import read_model_description
-
-    names = {v.name for v in read_model_description(str(fmu_path)).modelVariables}
+    names = loaded_fmu(fmu_path).variables
     return sum(1 for n in names if n.startswith("marker_") and n.endswith("_x"))
+
+
+class FrameSchedule:
+    """When a PinholeCamera uses its inputs: in the steps that take a frame, i.e. that contain
+    a frame instant ``start + k / frame_rate`` (the FMU's own rule, tolerance included).
+
+    Parameters
+    ----------
+    frame_rate : float
+        The camera's frame rate (Hz).
+    start_time : float
+        The experiment's start time (s): frame 0, taken at initialization.
+    """
+
+    TOLERANCE = 1e-9  # of a frame period, as models/PinholeCamera/model.c
+
+    def __init__(self, frame_rate: float, start_time: float = 0.0):
+        self.rate, self.start = float(frame_rate), float(start_time)
+
+    def _instant(self, k: int) -> float:
+        return self.start + k / self.rate
+
+    def __call__(self, t: float, h: float) -> bool:
+        limit = t + h + self.TOLERANCE / self.rate
+        k = math.floor((limit - self.start) * self.rate)
+        while self._instant(k + 1) <= limit:  # the same double formula as the FMU's counter
+            k += 1
+        while k > 0 and self._instant(k) > limit:
+            k -= 1
+        return k >= 1 and self._instant(k) > t
 
 
 def open_plant(fmu_paths: Mapping[str, Path],
                parameters: Mapping[str, Mapping[str, float | int | bool]]) -> list[FmuBlock]:
-    """Instantiate the four plant blocks with their parameters, in data-flow order."""
+    """Instantiate the four plant blocks with their parameters, in data-flow order; the cameras
+    read their inputs only at their frames (``FrameSchedule``)."""
     blocks = []
     try:
         for name in PLANT_ORDER:
-            blocks.append(FmuBlock(fmu_paths[MODEL_OF[name]], name, parameters.get(name, {})))
+            block = FmuBlock(fmu_paths[MODEL_OF[name]], name, parameters.get(name, {}))
+            if MODEL_OF[name] == "PinholeCamera":
+                rate = parameters.get(name, {}).get("frame_rate")
+                if rate is None:
+                    rate = float(block.variables["frame_rate"].start)
+                block.reads_inputs = FrameSchedule(rate)
+            blocks.append(block)
     except Exception:
         for block in blocks:
             block.close()

@@ -16,7 +16,7 @@ from controllers.path import PathCurve
 from controllers.trifocal import RoughCalibration
 from cosim.run.plant import camera_parameters, look_at, marker_parameters
 from cosim.run.scenario import Scenario, ScenarioError
-from fmu.loading import FmuBlock
+from fmu.loading import FmuBlock, loaded_fmu
 
 __all__ = ["Scene", "build_scene", "path_surface_coordinates"]
 
@@ -187,9 +187,7 @@ def _perturb(rotation: np.ndarray, translation: np.ndarray, cal: dict,
 
 def check_fmu_parameters(section: str, values: dict, fmu: Path) -> None:
     """Scenario plant parameters against the FMU's model description: names and ranges."""
-    from fmpy import read_model_description
-
-    variables = {v.name: v for v in read_model_description(str(fmu)).modelVariables
+    variables = {v.name: v for v in loaded_fmu(fmu).model_description.modelVariables
                  if v.causality == "parameter"}
     for name, value in values.items():
         var = variables.get(name)
