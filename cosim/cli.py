@@ -58,7 +58,7 @@ def _check_scene(args: argparse.Namespace) -> int:
 
 
 def _list(args: argparse.Namespace) -> int:
-    from cosim.batch.runner import describe_scenarios
+    from cosim.run.catalog import describe_scenarios
 
     scenarios = describe_scenarios()
     width = max((len(name) for name in scenarios), default=0)
@@ -512,21 +512,30 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _expected_errors() -> tuple[type, ...]:
+    """The errors a user can cause, as one-line messages: the domain errors of the modules
+    loaded so far (none of them is imported just to be caught: help must answer at once)."""
+    found: list[type] = [ValueError, KeyError, OSError]
+    for module, name in (("fmu.build", "BuildError"), ("fmu.loading", "FmuCallError"),
+                         ("hardware_bridge.errors", "BridgeError")):
+        if module in sys.modules:
+            found.append(getattr(sys.modules[module], name))
+    return tuple(found)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the process exit code."""
-    from fmu.build import BuildError
-    from fmu.loading import FmuCallError
-    from hardware_bridge.errors import BridgeError
-
     args = _parser().parse_args(argv)
     try:
         return args.func(args)
-    except (BuildError, FmuCallError, ValueError, KeyError, OSError, BridgeError) as error:
-        print(f"lasersteer: error: {error}", file=sys.stderr)
-        return EXIT_ERROR
     except KeyboardInterrupt:  # outside a run's loop (which saves its results itself)
         print("lasersteer: interrupted (Ctrl-C)", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except Exception as error:
+        if not isinstance(error, _expected_errors()):
+            raise
+        print(f"lasersteer: error: {error}", file=sys.stderr)
+        return EXIT_ERROR
 
 
 if __name__ == "__main__":

@@ -18,8 +18,6 @@ import zipfile
 from collections.abc import Mapping
 from pathlib import Path
 
-import fmpy
-
 from fmu.spec import ModelSpec, load_spec, render_header, render_model_description
 
 __all__ = [
@@ -77,6 +75,8 @@ def find_compiler(cc: str | None = None) -> str:
 
 
 def _fmi_headers() -> dict[str, bytes]:
+    import fmpy
+
     folder = Path(fmpy.__file__).parent / "c-code"
     missing = [h for h in FMI_HEADERS if not (folder / h).is_file()]
     if missing:
@@ -196,6 +196,8 @@ def build_fmu(name: str, out_dir: Path | None = None, *,
     BuildError
         No compiler, a compile error, or a bad model table.
     """
+    import fmpy  # here, not at import: listing and help must not pay for it
+
     if name not in MODEL_NAMES:
         raise BuildError(f"unknown model '{name}'; expected one of {', '.join(MODEL_NAMES)}")
     if not 1 <= marker_count <= MAX_MARKER_COUNT:

@@ -18,11 +18,10 @@ from typing import Any
 
 from controllers.registry import CONTROLLERS, DEFAULT_CONTROLLER, controller_settings
 from controllers.settings import Setting
-from fmu.build import REPO_ROOT
+from cosim.run.catalog import SCENARIO_DIR, list_scenarios
 
 __all__ = ["SCENARIO_DIR", "Scenario", "ScenarioError", "list_scenarios", "load_scenario"]
 
-SCENARIO_DIR = REPO_ROOT / "scenarios"
 
 
 class ScenarioError(ValueError):
@@ -317,11 +316,6 @@ def _check_relations(data: dict[str, dict[str, Any]]) -> None:
     if data["path"]["kind"] == "points" and len(data["path"]["points"]) < 2:
         raise ScenarioError("scenario path.points needs at least 2 [x, y] points for kind = "
                             "'points'")
-
-
-def list_scenarios() -> dict[str, Path]:
-    """Shipped scenarios by name."""
-    return {p.stem: p for p in sorted(SCENARIO_DIR.glob("*.toml"))}
 
 
 def read_named_toml(name_or_path: str | Path, shipped: dict[str, Path], kind: str,
