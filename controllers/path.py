@@ -20,12 +20,13 @@ Conventions (units are the caller's, e.g. px; ``L`` is that length unit):
 * At an exact cusp (``r' = 0``, only when the points double back) the tangent is the limit
   direction ``r''/|r''|`` and the curvature and its rate are reported as 0.
 
-The default spline is the C2 cubic (``degree=3``): ``scipy.interpolate.CubicSpline`` with the
-not-a-knot end condition for open paths (it keeps the curvature at the ends instead of forcing it
-to 0 as the natural condition would, and reproduces cubic curves exactly) and the periodic one for
-closed paths. Its curvature has an O(h^2) ripple: on a circle sampled every ``theta`` radians the
-relative error is ``+theta^2/12`` at the points and ``-theta^2/24`` between them (8e-4 for 64
-points on a full circle), and ``dC/ds`` jumps at the points (``r'''`` is piecewise constant).
+The default spline is the C2 cubic (``degree=3``): the spline of ``scipy.interpolate.CubicSpline``
+(computed here with numpy, ``controllers.cubic_spline``) with the not-a-knot end condition for
+open paths (it keeps the curvature at the ends instead of forcing it to 0 as the natural
+condition would, and reproduces cubic curves exactly) and the periodic one for closed paths.
+Its curvature has an O(h^2) ripple: on a circle sampled every ``theta`` radians the relative
+error is ``+theta^2/12`` at the points and ``-theta^2/24`` between them (8e-4 for 64 points on a
+full circle), and ``dC/ds`` jumps at the points (``r'''`` is piecewise constant).
 ``degree=5`` gives a C4 quintic interpolating spline (``scipy.interpolate.make_interp_spline``):
 curvature error O(h^4) (1e-7 for the same circle) and a continuous ``dC/ds``, for about twice the
 construction time.
@@ -38,8 +39,8 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.interpolate import CubicSpline, make_interp_spline
-from scipy.optimize import brentq
+
+from controllers.cubic_spline import cubic_coefficients
 
 __all__ = ["ClosestPoint", "CurveFrame", "PathCurve", "resample", "turn_radius_min"]
 
@@ -220,9 +221,9 @@ def _spline_coefficients(
         knots = np.append(knots, sigma_end)
         pts = np.vstack([pts, pts[:1]])
     if degree == 3:
-        bc = "periodic" if closed else "not-a-knot"
-        spline = CubicSpline(knots, pts, axis=0, bc_type=bc)
-        return spline.x, spline.c
+        return np.asarray(knots, float), cubic_coefficients(knots, pts, periodic=closed)
+    from scipy.interpolate import make_interp_spline  # the quintic only: not on the hot path
+
     bspline = make_interp_spline(knots, pts, k=5, axis=0, bc_type="periodic" if closed else None)
     t = bspline.t
     breaks = np.unique(t[(t >= knots[0]) & (t <= knots[-1])])
@@ -931,5 +932,7 @@ def _refine_curvature(curve: PathCurve, a: float, b: float) -> float:
     ra, rb = rate(a), rate(b_in)
     if not ra * rb < 0.0:
         return 0.0
+    from scipy.optimize import brentq
+
     root = brentq(rate, a, b_in, xtol=1e-14, rtol=1e-14)
     return float(abs(curve.evaluate(root).curvature))

@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-from scipy.interpolate import CubicSpline
 
+from controllers.cubic_spline import cubic_coefficients, evaluate
 from controllers.path import PathCurve
 
 __all__ = ["METRIC_KEYS", "GroundTruth", "frame_errors", "path_coverage", "path_position",
@@ -41,9 +41,9 @@ def project(points: np.ndarray, camera: dict) -> tuple[np.ndarray, np.ndarray]:
 def _dense_path(markers: np.ndarray, samples: int = 16) -> tuple[np.ndarray, np.ndarray]:
     """The C2 curve through 3D markers as a dense polyline (M, 3) and its parameters (M,)
     (marker-index units)."""
-    sigma = np.arange(len(markers))
+    sigma = np.arange(len(markers), dtype=float)
     fine = np.linspace(0, len(markers) - 1, (len(markers) - 1) * samples + 1)
-    return CubicSpline(sigma, markers, axis=0)(fine), fine
+    return evaluate(sigma, cubic_coefficients(sigma, markers), fine), fine
 
 
 class _Polyline:
