@@ -310,9 +310,9 @@ class LearnedJacobianController:
         for side in SIDES:
             image = self.images[side]
             k = image.lateral_gain
-            goal = image.curve.evaluate(ahead).point
+            goal = image.curve.point(ahead)
             if image.previous_curve is not None and image.previous_curve is not image.curve:
-                goal = goal + goal - image.previous_curve.evaluate(ahead).point
+                goal = goal + goal - image.previous_curve.point(ahead)
             here = closest[side].point
             estimate = image.filter.position
             targets[side] = goal - here + k * (here - estimate) - image.drift

@@ -187,8 +187,8 @@ class PaperController:
         previous = self.previous_curves.get(side)
         if previous is None:
             return np.zeros(2)
-        now = curve.evaluate(np.array([sigma])).point[0]
-        before = previous.evaluate(np.array([sigma])).point[0]
+        now = curve.point(sigma)
+        before = previous.point(sigma)
         return (now - before) / self.period
 
     def _adapt_speed_gain(self, state: _ImageState, moved: np.ndarray) -> None:

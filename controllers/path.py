@@ -626,6 +626,16 @@ class PathCurve:
             return frame
         return CurveFrame(*(np.asarray(getattr(frame, f.name))[0] for f in fields(frame)))
 
+    def point(self, sigma: float) -> np.ndarray:
+        """The curve point (2,) at one parameter ``sigma`` (L): :meth:`evaluate`'s ``point``
+        without the Frenet quantities and arc length, for trackers that need only the point."""
+        (sig,), _ = self._check_sigma(sigma)
+        seg = min(max(int(np.searchsorted(self._breaks, sig, side="right")) - 1, 0),
+                  self._breaks.size - 2)
+        t = float(sig - self._breaks[seg])
+        cx, cy = self._segment_coefficients(seg)[:2]
+        return np.array([_poly(cx, t), _poly(cy, t)])
+
     def _frame(self, seg: np.ndarray, t: np.ndarray, interval: np.ndarray,
                sigma: np.ndarray) -> CurveFrame:
         r, d1, d2, d3 = (_horner(coef, seg, t) for coef in self._coef[:4])
