@@ -26,6 +26,7 @@ __all__ = [
     "BuildError",
     "build_fmu",
     "build_fmus",
+    "build_step_chain",
     "default_build_dir",
     "models_dir",
 ]
@@ -139,9 +140,10 @@ def _fingerprint(files: dict[str, bytes], description: str, cc: str,
     return digest.hexdigest()
 
 
-def _compile(cc: str, source_dir: Path, library: Path, extra_cflags: tuple[str, ...] = ()) -> None:
+def _compile(cc: str, source_dir: Path, library: Path, extra_cflags: tuple[str, ...] = (),
+             sources: tuple[str, ...] = SOURCE_FILES) -> None:
     command = [cc, *CFLAGS, *extra_cflags, "-I", str(source_dir),
-               *[str(source_dir / f) for f in SOURCE_FILES], "-o", str(library), "-lm"]
+               *[str(source_dir / f) for f in sources], "-o", str(library), "-lm"]
     result = subprocess.run(command, capture_output=True, text=True)
     if result.returncode != 0:
         raise BuildError(f"compiling {library.stem} failed ({' '.join(command)}):\n"
@@ -240,3 +242,37 @@ def build_fmus(out_dir: Path | None = None, *, marker_count: int = DEFAULT_MARKE
     return {name: build_fmu(name, out_dir, marker_count=marker_count, cc=cc, force=force,
                             extra_cflags=extra_cflags)
             for name in MODEL_NAMES}
+
+
+STEP_CHAIN_SOURCE = Path(__file__).resolve().parent / "native" / "step_chain.c"
+
+
+def build_step_chain(out_dir: Path | None = None, *, cc: str | None = None) -> Path:
+    """Build the native plant stepper (``fmu/native/step_chain.c``, see ``fmu.native_chain``)
+    into ``<out_dir>/native/`` (default ``build/fmu``) unless an identical build is there.
+
+    Raises
+    ------
+    BuildError
+        No compiler, or a compile error.
+    """
+    import fmpy
+
+    out_dir = Path(out_dir or default_build_dir()) / "native"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    compiler = find_compiler(cc)
+    files = {STEP_CHAIN_SOURCE.name: STEP_CHAIN_SOURCE.read_bytes(), **_fmi_headers()}
+    fingerprint = _fingerprint(files, "step_chain", compiler)
+    library = out_dir / f"step_chain{fmpy.sharedLibraryExtension}"
+    stamp = out_dir / ".step_chain.fingerprint"
+    if library.is_file() and stamp.is_file() and stamp.read_text() == fingerprint:
+        return library
+    with tempfile.TemporaryDirectory(dir=out_dir, prefix=".step_chain-") as tmp:
+        staging = Path(tmp)
+        for file_name, content in files.items():
+            (staging / file_name).write_bytes(content)
+        built = staging / library.name
+        _compile(compiler, staging, built, sources=(STEP_CHAIN_SOURCE.name,))
+        os.replace(built, library)  # atomic: concurrent builders leave one complete library
+    stamp.write_text(fingerprint)
+    return library

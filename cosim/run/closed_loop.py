@@ -7,6 +7,7 @@ with the same variable names (``blocks`` argument), e.g. the hardware mirror.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -147,8 +148,9 @@ def _run(scenario: Scenario, scene: Scene, master: CoSimulation,
     steps_per_frame = round(scene.frame_period / settings["step_size"])
     delay_steps = round(settings["loop_delay"] / settings["step_size"])
     outcome, message = "timeout", ""
+    total, k = round(settings["duration"] / settings["step_size"]), 0
     try:  # Ctrl-C or a bridge error (HIL) ends the run with what it recorded
-        for k in range(round(settings["duration"] / settings["step_size"])):
+        while k < total:
             if k % steps_per_frame == 0:
                 outcome = loop.frame(master.time, k + delay_steps)
                 if outcome != "running":
@@ -156,7 +158,10 @@ def _run(scenario: Scenario, scene: Scene, master: CoSimulation,
                 if progress:
                     progress(master.time)
             loop.apply_commands(k)
-            master.step()
+            # the plant's steps up to the next frame or delayed command, in one go
+            upto = min((k // steps_per_frame + 1) * steps_per_frame, loop.next_command(), total)
+            master.advance(upto - k)
+            k = upto
         else:
             outcome = "timeout"
     except (KeyboardInterrupt, BridgeError) as error:
@@ -225,6 +230,10 @@ class _FrameLoop:
             return "lost"
         self.pending.append((apply_at, [*command.target, *command.velocity]))
         return "running"
+
+    def next_command(self) -> float:
+        """The master step at which the next pending command is due (inf if none)."""
+        return self.pending[0][0] if self.pending else math.inf
 
     def apply_commands(self, step: int) -> None:
         """Send the commands whose loop delay has passed, in order."""

@@ -25,7 +25,8 @@ class Block(Protocol):
 
     A block may also have ``reads_inputs(t, h) -> bool``: whether it uses its inputs in the step
     from ``t`` by ``h`` (a camera only when it takes a frame); the master then writes its inputs
-    only for those steps (and always during initialization).
+    only for those steps (and always during initialization). Given an array of times ``t``, it
+    answers for each (an array of bools).
     """
 
     instance_name: str
@@ -64,6 +65,8 @@ class _Transfer:
     target: str
     read: Callable[[], np.ndarray]
     write: Callable[[Sequence[Value]], None]
+    source_names: list[str]
+    target_names: list[str]
 
     def __call__(self) -> None:
         self.write(self.read())
@@ -73,22 +76,30 @@ class Recorder:
     """Samples named variables of blocks after every step into one float64 array."""
 
     def __init__(self, columns: Sequence[tuple[Block, Sequence[str]]], capacity: int):
+        self.columns = [(b, list(names)) for b, names in columns]
         self.names = ["time"] + [f"{b.instance_name}.{n}" for b, names in columns for n in names]
         self._readers = [b.reader(list(names)) for b, names in columns]
-        self._data = np.empty((capacity, len(self.names)))
+        self._data = np.empty((max(capacity, 1), len(self.names)))
         self._count = 0
 
-    def sample(self, t: float) -> None:
-        if self._count == len(self._data):
+    def reserve(self, n: int) -> np.ndarray:
+        """The next ``n`` rows to fill (a view); ``commit`` counts those filled."""
+        while self._count + n > len(self._data):
             self._data = np.concatenate([self._data, np.empty_like(self._data)])
-        row = self._data[self._count]
+        return self._data[self._count:self._count + n]
+
+    def commit(self, n: int) -> None:
+        self._count += n
+
+    def sample(self, t: float) -> None:
+        row = self.reserve(1)[0]
         row[0] = t
         k = 1
         for read in self._readers:
             values = read()
             row[k:k + len(values)] = values
             k += len(values)
-        self._count += 1
+        self.commit(1)
 
     def table(self) -> dict[str, np.ndarray]:
         """The recorded columns by name (``time`` first)."""
@@ -112,10 +123,15 @@ class CoSimulation:
     scheme : {"gauss-seidel", "jacobi"}
         Gauss-Seidel reads each input from this step's upstream result; Jacobi reads all inputs
         from the previous communication point, like OSP libcosim.
+    native : bool
+        Let :meth:`advance` step the plant in one native call (``fmu.native_chain``) where it
+        can: every block an FMU without a call logger, Gauss-Seidel, at most one recorder, and
+        a C compiler to build the stepper. The results are the same as stepping in Python.
     """
 
     def __init__(self, blocks: Sequence[Block], connections: Sequence[Connection | tuple[str, str]],
-                 step_size: float, *, start_time: float = 0.0, scheme: Scheme = "gauss-seidel"):
+                 step_size: float, *, start_time: float = 0.0, scheme: Scheme = "gauss-seidel",
+                 native: bool = True):
         if not step_size > 0:
             raise ValueError(f"step_size must be > 0 s, got {step_size}")
         if scheme not in ("gauss-seidel", "jacobi"):
@@ -131,6 +147,8 @@ class CoSimulation:
         self.steps = 0
         self._transfers = self._batch_transfers()
         self._recorders: list[Recorder] = []
+        self._native = native
+        self._chain: object | None = None       # the NativeChain, made on first advance
 
     @property
     def time(self) -> float:
@@ -155,7 +173,7 @@ class CoSimulation:
         transfers: dict[str, list[_Transfer]] = {name: [] for name in self.order}
         for (src, dst), (outs, ins) in pairs.items():
             transfers[dst].append(_Transfer(src, dst, self.blocks[src].reader(outs),
-                                            self.blocks[dst].writer(ins)))
+                                            self.blocks[dst].writer(ins), outs, ins))
         return transfers
 
     def initialize(self, stop_time: float | None = None,
@@ -179,7 +197,59 @@ class CoSimulation:
         recorder = Recorder(columns, capacity)
         recorder.sample(self.time)
         self._recorders.append(recorder)
+        self._chain = None
         return recorder
+
+    def advance(self, n: int) -> float:
+        """``n`` communication steps (natively where it can, see ``native``); returns the new
+        time (s)."""
+        chain = self._native_chain() if n > 1 else None
+        if chain is None:
+            for _ in range(n):
+                self.step()
+            return self.time
+        t0, h, first = self.start_time, self.step_size, self.steps
+        times = t0 + np.arange(first, first + n) * h   # the doubles of self.time
+        reads = np.ones((n, len(self.order)), np.uint8)
+        for column, name in enumerate(self.order):
+            rule = getattr(self.blocks[name], "reads_inputs", None)
+            if rule is not None:
+                reads[:, column] = rule(times, h)
+        recorder = self._recorders[0] if self._recorders else None
+        rows = recorder.reserve(n) if recorder else np.empty((n, 1))
+        try:
+            chain.advance(t0, h, first, reads, rows)
+        finally:  # after a failed call, the steps done (and their rows) stay done
+            self.steps += chain.completed
+            if recorder:
+                recorder.commit(chain.completed)
+        return self.time
+
+    def _native_chain(self):
+        """The native stepper of this plant, or None where it cannot step it."""
+        from fmu.loading import FmuBlock  # here: the master itself needs no FMU machinery
+
+        blocks = [self.blocks[name] for name in self.order]
+        usable = (self._native and self.scheme == "gauss-seidel" and len(self._recorders) <= 1
+                  and all(type(b) is FmuBlock and b.call_logger is None for b in blocks))
+        if not usable:
+            return None
+        if self._chain is None:
+            from fmu.native_chain import NativeChain, step_chain_library
+
+            library = step_chain_library()
+            if library is None:
+                self._native = False
+                return None
+            index = {name: k for k, name in enumerate(self.order)}
+            transfers = [(index[t.source], t.source_names, index[t.target], t.target_names)
+                         for name in self.order for t in self._transfers[name]]
+            recorded, width = [], 1
+            for block, names in (self._recorders[0].columns if self._recorders else []):
+                recorded.append((index[block.instance_name], names, width))
+                width += len(names)
+            self._chain = NativeChain(library, blocks, transfers, recorded, width)
+        return self._chain
 
     def step(self) -> float:
         """One communication step of all blocks; returns the new time (s)."""

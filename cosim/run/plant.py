@@ -69,7 +69,11 @@ class FrameSchedule:
     def _instant(self, k: int) -> float:
         return self.start + k / self.rate
 
-    def __call__(self, t: float, h: float) -> bool:
+    def __call__(self, t: float | np.ndarray, h: float) -> bool | np.ndarray:
+        """Whether the step from ``t`` (s; or each of an array of times) by ``h`` takes a
+        frame."""
+        if np.ndim(t):
+            return self._many(np.asarray(t, float), h)
         limit = t + h + self.TOLERANCE / self.rate
         k = math.floor((limit - self.start) * self.rate)
         while self._instant(k + 1) <= limit:  # the same double formula as the FMU's counter
@@ -77,6 +81,16 @@ class FrameSchedule:
         while k > 0 and self._instant(k) > limit:
             k -= 1
         return k >= 1 and self._instant(k) > t
+
+    def _many(self, t: np.ndarray, h: float) -> np.ndarray:
+        """The scalar rule on an array of step times, element by element the same doubles."""
+        limit = t + h + self.TOLERANCE / self.rate
+        k = np.floor((limit - self.start) * self.rate)
+        while (up := self.start + (k + 1) / self.rate <= limit).any():
+            k += up
+        while (down := (k > 0) & (self.start + k / self.rate > limit)).any():
+            k -= down
+        return (k >= 1) & (self.start + k / self.rate > t)
 
 
 def open_plant(fmu_paths: Mapping[str, Path],
