@@ -704,6 +704,89 @@ class PathCurve:
                 best = other
         return self._closest_point(p, *best[1:])
 
+    def closest_distances(self, points: ArrayLike) -> np.ndarray:
+        """``closest(p).distance`` (signed, L) for each of many points (M, 2), without hints:
+        the same bounds and safeguarded Newton as :meth:`closest`, vectorized over the points
+        and every interval whose bound admits the minimum (not only the 16 best), for ground
+        truth over a whole run."""
+        p = np.asarray(points, dtype=float).reshape(-1, 2)
+        if not np.isfinite(p).all():
+            raise ValueError("points must be finite, shape (M, 2)")
+        gx, gy = p[:, :1] - self._sx, p[:, 1:] - self._sy               # (M, samples)
+        gaps = np.hypot(gx, gy)
+        u = np.clip((gx[:, :-1] * self._dx + gy[:, :-1] * self._dy) * self._inv_dd, 0.0, 1.0)
+        bounds = np.hypot(gx[:, :-1] - u * self._dx, gy[:, :-1] - u * self._dy) - self._sagitta
+        owner, interval = np.nonzero(bounds <= gaps.min(axis=1, keepdims=True))
+        seg, ta, tb = self._iv_seg[interval], self._iv_ta[interval], self._iv_tb[interval]
+        px, py = p[owner, 0], p[owner, 1]
+        fa, da = self._stationarity_many(seg, ta, px, py)
+        fb, db = self._stationarity_many(seg, tb, px, py)
+        t, d = np.where(da <= db, ta, tb), np.minimum(da, db)
+        inner = np.flatnonzero((fa < 0.0) & (fb > 0.0))
+        if inner.size:
+            root = self._newton_many(seg[inner], ta[inner], tb[inner], px[inner], py[inner])
+            d_root = self._stationarity_many(seg[inner], root, px[inner], py[inner])[1]
+            better = d_root < d[inner]
+            t[inner[better]], d[inner[better]] = root[better], d_root[better]
+        order = np.lexsort((d, owner))
+        first = order[np.r_[True, owner[order][1:] != owner[order][:-1]]]
+        return self._signed_distances(p, seg[first], t[first])
+
+    def _signed_distances(self, p: np.ndarray, seg: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """``ClosestPoint.distance`` at local t of segments seg for points p (M, 2)."""
+        if self._closed:  # the end of a closed curve is its start, as in _closest_point
+            wrap = self._breaks[seg] + t >= self._breaks[-1]
+            seg, t = np.where(wrap, 0, seg), np.where(wrap, 0.0, t)
+        x, y, x1, y1 = self._values_many(seg, t)[:4]
+        speed = np.hypot(x1, y1)
+        cusp = speed <= self._cusp_speed
+        speed = np.where(cusp, 1.0, speed)
+        out = ((p[:, 1] - y) * x1 - (p[:, 0] - x) * y1) / speed
+        for k in np.flatnonzero(cusp):  # the limit tangent: rare, the scalar path has it
+            out[k] = self.closest(p[k]).distance
+        return out
+
+    def _values_many(self, seg: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """r, r', r'' and r''' (x and y each, 8 rows) at local t of segments seg, (8, n)."""
+        c = self._coef_stack[seg]                       # (n, 8, degree + 1)
+        value = c[:, :, 0] + 0.0 * t[:, None]
+        for m in range(1, c.shape[2]):
+            value = value * t[:, None] + c[:, :, m]
+        return value.T
+
+    def _stationarity_many(self, seg: np.ndarray, t: np.ndarray, px: np.ndarray,
+                           py: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """f = (r - p).r' and |r - p|^2 at each (segment, local t, point)."""
+        x, y, x1, y1 = self._values_many(seg, t)[:4]
+        ex, ey = x - px, y - py
+        return ex * x1 + ey * y1, ex * ex + ey * ey
+
+    def _newton_many(self, seg: np.ndarray, lo: np.ndarray, hi: np.ndarray, px: np.ndarray,
+                     py: np.ndarray) -> np.ndarray:
+        """:meth:`_newton` on many brackets at once (f(lo) < 0 < f(hi) each)."""
+        t = 0.5 * (lo + hi)
+        tol = 1e-12 * (hi - lo)
+        step_old = hi - lo
+        done = np.zeros(t.size, dtype=bool)
+        for _ in range(100):
+            x, y, x1, y1, x2, y2 = self._values_many(seg, t)[:6]
+            ex, ey = x - px, y - py
+            f = ex * x1 + ey * y1
+            df = x1 * x1 + y1 * y1 + ex * x2 + ey * y2
+            root = f == 0.0
+            lo, hi = np.where(f < 0.0, t, lo), np.where(f > 0.0, t, hi)
+            newton = t - f / np.where(df > 0.0, df, 1.0)
+            t_new = np.where(df > 0.0, newton, lo - 1.0)
+            bisect = ~((lo <= t_new) & (t_new <= hi)) | (np.abs(2.0 * f) > np.abs(step_old * df))
+            t_new = np.where(bisect, 0.5 * (lo + hi), t_new)
+            keep = done | root
+            step_old = np.where(keep, step_old, np.abs(t_new - t))
+            t = np.where(keep, t, t_new)
+            done = keep | (step_old <= tol)
+            if done.all():
+                break
+        return t
+
     def _at_window_edge(self, inside: np.ndarray, t: float, interval: int) -> bool:
         """Whether local t at the start or end of a sample interval is where the window cuts
         the curve (the neighbouring interval is outside the window; ends of an open curve and

@@ -580,3 +580,28 @@ def test_bad_arguments():
         curve.sigma_at_s(curve.length * 1.01)
     with pytest.raises(ValueError, match="spacing must be finite and > 0"):
         resample(curve, -1.0)
+
+
+@pytest.mark.parametrize("closed", [False, True])
+def test_closest_distances_equal_closest_for_many_points(closed: bool) -> None:
+    rng = np.random.default_rng(11)
+    theta = np.linspace(0.0, 2 * np.pi if closed else 5.0, 40, endpoint=not closed)
+    points = np.c_[300 + 150 * np.cos(theta) * (1 + 0.3 * np.sin(3 * theta)),
+                   240 + 100 * np.sin(theta)] + rng.normal(0.0, 2.0, (40, 2))
+    curve = PathCurve(points, closed=closed)
+    queries = np.vstack([rng.uniform(0, 640, (150, 2)),                  # anywhere
+                         points[rng.integers(0, 40, 60)] + rng.normal(0, 1, (60, 2)),
+                         points[[0, -1]] + [[-20.0, 3.0], [25.0, -4.0]]])  # beyond the ends
+    expected = [curve.closest(q).distance for q in queries]
+    np.testing.assert_allclose(curve.closest_distances(queries), expected, rtol=0, atol=1e-9)
+
+
+def test_closest_distances_of_a_circle_are_radial() -> None:
+    theta = np.linspace(0.0, 2 * np.pi, 256, endpoint=False)
+    curve = PathCurve(np.c_[100 * np.cos(theta), 100 * np.sin(theta)], closed=True)
+    radius = np.array([10.0, 50.0, 99.0, 101.0, 180.0])
+    queries = np.c_[radius * np.cos(0.3 + radius), radius * np.sin(0.3 + radius)]
+    # counterclockwise: the normal points inward, so inside is positive
+    np.testing.assert_allclose(curve.closest_distances(queries), 100.0 - radius, atol=1e-3)
+    with pytest.raises(ValueError, match="finite"):
+        curve.closest_distances([[np.nan, 0.0]])

@@ -131,17 +131,24 @@ class GroundTruth:
         for side, key in (("left", "L"), ("right", "R")):
             camera = self.cameras[side]
             pixels, depth = project(spots, camera)
-            curves: dict[bytes, PathCurve] = {}
             errors = np.empty(len(spots))
-            for k, frame_markers in enumerate(markers):
-                index = frame_markers.tobytes()
-                if index not in curves:
-                    curves = {index: PathCurve(project(frame_markers, camera)[0])}
-                errors[k] = abs(curves[index].closest(pixels[k]).distance)
+            for first, end in _runs_of_equal(markers):  # one curve per run of equal markers
+                curve = PathCurve(project(markers[first], camera)[0])
+                errors[first:end] = np.abs(curve.closest_distances(pixels[first:end]))
             out[f"e_{key}_px"] = errors
             out[f"e_{key}_mm"] = errors * depth / camera["fx"] * 1e3
             out[f"true_{side}_u"], out[f"true_{side}_v"] = pixels[:, 0], pixels[:, 1]
         return out
+
+
+def _runs_of_equal(markers: list[np.ndarray]) -> list[tuple[int, int]]:
+    """(first, end) index ranges of consecutive frames whose markers are equal."""
+    runs, first = [], 0
+    for k in range(1, len(markers) + 1):
+        if k == len(markers) or not np.array_equal(markers[k], markers[first]):
+            runs.append((first, k))
+            first = k
+    return runs
 
 
 def path_coverage(sigmas: np.ndarray, distances_mm: np.ndarray, markers: np.ndarray,
