@@ -174,3 +174,15 @@ def test_any_registered_controller_runs_through_the_protocol(fmu_paths, monkeypa
     assert result.status == "timeout" and result.coverage < 0.05
     assert built[0].calls[0] == "start" and built[0].calls.count("start") == 1
     assert len(result.frames["time"]) == 10        # one step per frame of the 0.4 s
+
+
+def test_the_beam_is_aimed_exactly_or_the_point_is_refused(fmu_paths: dict) -> None:
+    from cosim.run.scene import _MirrorProbe
+
+    probe = _MirrorProbe(fmu_paths["MirrorS334"], load_scenario("paper-static-helix")["mirror"])
+    for tilts in ([0.0, 0.0], [0.012, -0.02], [-0.025, 0.018]):
+        origin, direction = probe.beam(np.array(tilts))
+        np.testing.assert_allclose(probe.aim(origin + 0.25 * direction), tilts, rtol=0,
+                                   atol=1e-14)
+    with pytest.raises(ValueError, match="out of the mirror's reach"):
+        probe.aim(origin + np.array([1.0, 0.0, 0.0]))

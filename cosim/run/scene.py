@@ -10,7 +10,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from scipy.optimize import least_squares
 
 from controllers.path import PathCurve
 from controllers.trifocal import RoughCalibration
@@ -21,6 +20,8 @@ from fmu.loading import FmuBlock, loaded_fmu
 __all__ = ["Scene", "build_scene", "path_surface_coordinates"]
 
 NOISE_TYPES = {"none": 0, "uniform": 1, "gaussian": 2}
+AIM_ITERATIONS = 50     # Gauss-Newton iterations to aim the beam at a point
+AIM_TOLERANCE = 1e-12   # rad: how far the aimed beam may miss the direction to the point
 
 
 @dataclass
@@ -120,11 +121,27 @@ class _MirrorProbe:
         return values[:3], values[3:]
 
     def aim(self, point: np.ndarray) -> np.ndarray:
-        """Tilts that send the beam through ``point`` (m, world)."""
+        """Tilts that send the beam through ``point`` (m, world): Gauss-Newton on the sine of
+        the angle between the beam and the direction to the point, from zero tilt (the
+        mirror's map is smooth and nearly linear over its travel: a few iterations)."""
         def residual(q: np.ndarray) -> np.ndarray:
             origin, direction = self.beam(q)
             return np.cross(direction, (point - origin) / np.linalg.norm(point - origin))
-        return least_squares(residual, np.zeros(2), xtol=1e-14, ftol=1e-14).x
+
+        q, delta = np.zeros(2), 1e-7
+        r = residual(q)
+        for _ in range(AIM_ITERATIONS):
+            jacobian = np.column_stack([(residual(q + delta * e) - r) / delta for e in np.eye(2)])
+            step = np.linalg.lstsq(jacobian, -r, rcond=None)[0]
+            r_new = residual(q + step)
+            if not np.linalg.norm(r_new) < np.linalg.norm(r):  # converged to rounding
+                break
+            q, r = q + step, r_new
+        if not np.linalg.norm(r) <= AIM_TOLERANCE:
+            raise ValueError(f"no mirror tilts aim the beam at {point.tolist()} m (closest: "
+                             f"{math.degrees(math.asin(min(np.linalg.norm(r), 1.0))):.3g} deg "
+                             "off): it is out of the mirror's reach")
+        return q
 
     def mirror_frame(self) -> tuple[np.ndarray, np.ndarray]:
         """R0: origin at the pivot, z along the beam at zero tilt, x the beam's rotation axis
