@@ -1,8 +1,14 @@
-"""Closed-loop cost on the static helix: wall time per simulated second (real-time factor), the
-share spent stepping the FMUs through FMPy vs in the controller vs ground-truth metrics, and
-the same plant chain stepped by OSP libcosim in the same run for comparison.
+"""One closed-loop case (the static helix) in a warm process: its CPU time beside the cost of
+its bare FMI calls and the C floor, with the previous commit's figure measured in the same run.
 
-    python benchmarks/closed_loop.py [--repeat 3]
+- case: ``run_closed_loop`` on a warm process (FMUs loaded, code imported), CPU s per case;
+- bare FMI calls: the FMI calls that case made (recorded once through the call logger), made
+  again from Python in a tight loop on fresh instances, with nothing else;
+- C floor: the same plant steps and mirror commands stepped by the native stepper in one call
+  per frame, without controller or metrics (the FMUs' own work);
+- baseline: the case on the previous commit (``--baseline REV``), interleaved sample by sample.
+
+    python benchmarks/closed_loop.py [--samples 15] [--baseline HEAD~1]
 """
 
 from __future__ import annotations
@@ -12,98 +18,121 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-import cosim.run.closed_loop as closed_loop  # noqa: E402
-from controllers.learned_jacobian import LearnedJacobianController  # noqa: E402
+from benchmarks.baseline import Worker, checkout, compare, describe  # noqa: E402
+from cosim.run.closed_loop import run_closed_loop  # noqa: E402
 from cosim.run.master import CoSimulation  # noqa: E402
+from cosim.run.plant import marker_count_of, open_plant, plant_connections  # noqa: E402
 from cosim.run.scenario import load_scenario  # noqa: E402
 from cosim.run.scene import build_scene  # noqa: E402
 from fmu.build import build_fmus  # noqa: E402
 
 SCENARIO = "paper-static-helix"
+BASELINE_SETUP = """
+try:
+    from cosim.run.closed_loop import run_closed_loop
+    from cosim.run.scenario import load_scenario
+except ImportError:  # before the layout of b7022d3
+    from cosim.closed_loop import run_closed_loop
+    from cosim.scenario import load_scenario
+from fmu.build import build_fmus
+paths = build_fmus()
+scenario = load_scenario("paper-static-helix")
+run_closed_loop(scenario, paths)
+"""
 
 
-class Timer:
-    """Accumulates the wall time spent in wrapped functions."""
-
-    def __init__(self) -> None:
-        self.seconds: dict[str, float] = {}
-
-    def wrap(self, owner: type | object, name: str, label: str) -> None:
-        original = getattr(owner, name)
-
-        def timed(*args, **kwargs):
-            start = time.perf_counter()
-            try:
-                return original(*args, **kwargs)
-            finally:
-                self.seconds[label] = self.seconds.get(label, 0.0) + time.perf_counter() - start
-
-        setattr(owner, name, timed)
+def cpu(action) -> float:
+    start = time.process_time()
+    action()
+    return time.process_time() - start
 
 
-def instrument() -> Timer:
-    """Time the plant steps, the controller and the ground-truth metrics of every run."""
-    timer = Timer()
-    timer.wrap(CoSimulation, "step", "FMPy plant steps")
-    timer.wrap(LearnedJacobianController, "step", "controller")
-    timer.wrap(closed_loop, "_frame_record", "ground-truth metrics")
-    return timer
-
-
-def time_fmpy_loop(paths: dict, timer: Timer) -> tuple[float, float]:
-    """(wall s, simulated s) of one closed-loop run through FMPy."""
-    timer.seconds = {}
-    start = time.perf_counter()
-    result = closed_loop.run_closed_loop(load_scenario(SCENARIO), paths)
-    return time.perf_counter() - start, float(result.series["time"][-1])
-
-
-def time_libcosim(paths: dict, simulated: float) -> float | None:
-    """Wall s for the same plant chain and step size in libcosim (constant mirror command)."""
-    try:
-        import libcosimpy  # noqa: F401
-    except ImportError:
-        return None
-    from cosim.interop.libcosim_plant import libcosim_plant
-
-    scenario = load_scenario(SCENARIO)
+def recorded_calls(paths: dict, scenario) -> list[tuple[str, str, tuple]]:
+    """(instance, FMI function, arguments) of every plant call one case makes."""
     scene = build_scene(scenario, paths)
-    step = scenario["scenario"]["step_size"]
-    execution = libcosim_plant(paths, scene.parameters, round(step * 1e9)).execution
-    steps = round(simulated / step)
-    execution.step(1)
-    start = time.perf_counter()
-    execution.step(steps)
-    return time.perf_counter() - start
+    blocks = open_plant(paths, scene.parameters)
+    calls: list[tuple[str, str, tuple]] = []
+    for block in blocks:
+        block.call_logger = (lambda name: lambda function, args, status:
+                             calls.append((name, function, args)))(block.instance_name)
+    run_closed_loop(scenario, paths, blocks=blocks)
+    return calls
+
+
+def bare_fmi(paths: dict, scenario, calls: list[tuple[str, str, tuple]]) -> float:
+    """CPU s to make ``calls`` again on fresh, initialized instances."""
+    scene = build_scene(scenario, paths)
+    blocks = {b.instance_name: b for b in open_plant(paths, scene.parameters)}
+    plan = [(getattr(blocks[name]._dll, function), blocks[name]._component, args)
+            for name, function, args in calls if function not in ("fmi2FreeInstance",)]
+    try:
+        start = time.process_time()
+        for function, component, args in plan:
+            function(component, *args)
+        return time.process_time() - start
+    finally:
+        for block in blocks.values():
+            block.close()
+
+
+def c_floor(paths: dict, scenario, commands: np.ndarray, steps_per_frame: int) -> float:
+    """CPU s of the case's plant steps and commands in the native stepper alone."""
+    scene = build_scene(scenario, paths)
+    blocks = open_plant(paths, scene.parameters)
+    master = CoSimulation(blocks, plant_connections(marker_count_of(paths["PinholeCamera"])),
+                          scenario["scenario"]["step_size"])
+    master.initialize(stop_time=scenario["scenario"]["duration"] + 1.0)
+    master.record([(master.blocks["mirror"], ["target_a", "target_b", "angle_a", "angle_b"]),
+                   (master.blocks["target"], ["spot_x", "spot_y", "spot_z", "spot_hit"]),
+                   (master.blocks["left"], ["spot_u", "spot_v", "spot_visible"]),
+                   (master.blocks["right"], ["spot_u", "spot_v", "spot_visible"])],
+                  capacity=len(commands) * steps_per_frame + 2)
+    command = master.blocks["mirror"].writer(["target_a", "target_b"])
+    try:
+        start = time.process_time()
+        for target in commands:
+            command(target)
+            master.advance(steps_per_frame)
+        return time.process_time() - start
+    finally:
+        master.close()
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeat", type=int, default=3, help="runs to take the best of")
+    parser.add_argument("--samples", type=int, default=15, help="cases per variant")
+    parser.add_argument("--baseline", default="HEAD~1", help="commit to compare with")
     args = parser.parse_args()
     paths = build_fmus()
-    timer, best = instrument(), None
-    for _ in range(args.repeat):
-        wall, simulated = time_fmpy_loop(paths, timer)
-        if best is None or wall < best[0]:
-            best = (wall, simulated, dict(timer.seconds))
-    wall, simulated, parts = best
-    cosim_wall = time_libcosim(paths, simulated)
-    print(f"{SCENARIO}: {simulated:.2f} s simulated, step "
-          f"{load_scenario(SCENARIO)['scenario']['step_size'] * 1e3:g} ms, 25 frames/s")
-    print(f"{'':34}{'wall s':>9}{'s per sim s':>13}{'share':>8}")
-    print(f"{'closed loop through FMPy (total)':34}{wall:9.3f}{wall / simulated:13.3f}{1:8.0%}")
-    for label, seconds in parts.items():
-        print(f"{'  ' + label:34}{seconds:9.3f}{seconds / simulated:13.3f}{seconds / wall:8.0%}")
-    rest = wall - sum(parts.values())
-    print(f"{'  setup, recording, the rest':34}{rest:9.3f}{rest / simulated:13.3f}"
-          f"{rest / wall:8.0%}")
-    if cosim_wall is not None:
-        plant = parts.get("FMPy plant steps", float("nan"))
-        print(f"{'plant chain in libcosim (no control)':34}{cosim_wall:9.3f}"
-              f"{cosim_wall / simulated:13.3f}   FMPy plant / libcosim = {plant / cosim_wall:.2f}")
-    print(f"real-time factor (simulated / wall): {simulated / wall:.1f}x")
+    scenario = load_scenario(SCENARIO)
+    result = run_closed_loop(scenario, paths)  # warm: imports, FMUs loaded, caches
+    simulated = float(result.series["time"][-1])
+    steps_per_frame = round(result.scene.frame_period / scenario["scenario"]["step_size"])
+    targets = np.column_stack([result.series["mirror.target_a"], result.series["mirror.target_b"]])
+    commands = targets[1::steps_per_frame]
+    calls = recorded_calls(paths, scenario)
+    tree = checkout(args.baseline)
+    worker = Worker(tree, BASELINE_SETUP, "run_closed_loop(scenario, paths)") if tree else None
+    samples = {"case": [], "bare": [], "floor": [], "baseline": []}
+    for _ in range(args.samples):  # interleaved: the variants share the machine's load
+        samples["case"].append(cpu(lambda: run_closed_loop(scenario, paths)))
+        samples["bare"].append(bare_fmi(paths, scenario, calls))
+        samples["floor"].append(c_floor(paths, scenario, commands, steps_per_frame))
+        if worker:
+            samples["baseline"].append(worker.sample())
+    if worker:
+        worker.close()
+    print(f"{SCENARIO}: {simulated:.2f} s simulated, {len(calls)} FMI calls, "
+          f"medians of {args.samples}; baseline: {describe(tree)}")
+    case = compare("closed loop, one warm case (CPU)", samples["case"], samples["baseline"])
+    bare = compare("its bare FMI calls from Python (CPU)", samples["bare"], None)
+    floor = compare("its plant steps in the native stepper (CPU)", samples["floor"], None)
+    print(f"real time factor {simulated / case['median']:.1f}x; closed loop / bare FMI calls "
+          f"{case['median'] / bare['median']:.2f}; closed loop / C floor "
+          f"{case['median'] / floor['median']:.2f}")
 
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@ An FMU is rebuilt only when its inputs (sources, generated files, compiler, flag
 from __future__ import annotations
 
 import copy
+import functools
 import hashlib
 import os
 import shutil
@@ -125,6 +126,7 @@ def _with_start_values(spec: ModelSpec, values: Mapping[str, StartValue],
     return spec
 
 
+@functools.cache
 def _compiler_identity(cc: str) -> str:
     result = subprocess.run([cc, "--version"], capture_output=True, text=True)
     return result.stdout.splitlines()[0] if result.stdout else cc
