@@ -22,7 +22,7 @@ __all__ = ["main"]
 
 EXIT_OK, EXIT_ERROR = 0, 1
 EXIT_INTERRUPTED = 130  # Ctrl-C, as a shell reports SIGINT
-ENDED_EARLY = ("interrupted", "link_lost", "device_error", "watchdog")  # HIL run statuses
+ENDED_EARLY = ("interrupted", "link_lost", "device_error", "watchdog", "discarded")
 
 
 def _build_fmus(args: argparse.Namespace) -> int:

@@ -186,3 +186,35 @@ def test_the_beam_is_aimed_exactly_or_the_point_is_refused(fmu_paths: dict) -> N
                                    atol=1e-14)
     with pytest.raises(ValueError, match="out of the mirror's reach"):
         probe.aim(origin + np.array([1.0, 0.0, 0.0]))
+
+
+class _DiscardingMirror:
+    """The mirror FMU, which discards its steps from ``after`` s on (as a user's FMU may)."""
+
+    def __init__(self, block, after: float):
+        self.block, self.after = block, after
+        self.instance_name = block.instance_name
+
+    def __getattr__(self, name: str):
+        return getattr(self.block, name)
+
+    def do_step(self, t: float, h: float) -> None:
+        from fmu.loading import FmuDiscard
+
+        if t >= self.after:
+            raise FmuDiscard("mirror", "fmi2DoStep", "discard", [])
+        self.block.do_step(t, h)
+
+
+def test_a_discarded_step_ends_the_run_with_what_it_recorded(fmu_paths: dict) -> None:
+    from cosim.run.plant import open_plant
+    from cosim.run.scene import build_scene
+
+    scenario = load_scenario("paper-static-helix")
+    blocks = open_plant(fmu_paths, build_scene(scenario, fmu_paths).parameters)
+    blocks[0] = _DiscardingMirror(blocks[0], after=0.5)
+    result = run_closed_loop(scenario, fmu_paths, blocks=blocks)
+    assert result.status == "discarded"
+    assert "fmi2DoStep returned discard" in result.reason and "t = 0.500 s" in result.reason
+    assert result.series["time"][-1] == pytest.approx(0.5)
+    assert 0.0 < result.coverage < 0.5 and np.isfinite(result.frames["e_w_mm"]).all()

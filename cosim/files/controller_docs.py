@@ -37,6 +37,9 @@ STATUSES = (
     ("interrupted, link_lost, device_error, watchdog", "hardware in the loop only: Ctrl-C, a "
      "lost connection, an E-727 error or a stalled loop ended the run early; its results so far "
      "are written"),
+    ("discarded", "a plant block could not complete a step (it returned fmi2Discard, e.g. a "
+     "user's FMU swapped in): the run stops there, as FMI 2.0 requires, and its results so far "
+     "are written"),
     ("error", "in a sweep or study: the case raised (its message is recorded)"),
 )
 

@@ -28,6 +28,7 @@ from cosim.run.metrics import (
 from cosim.run.plant import marker_count_of, open_plant, plant_connections
 from cosim.run.scenario import Scenario
 from cosim.run.scene import Scene, build_scene
+from fmu.loading import FmuDiscard
 from hardware_bridge.errors import BridgeError
 
 __all__ = ["RunResult", "run_closed_loop"]
@@ -49,7 +50,8 @@ class RunResult:
     followed at least 99 % of it in order (``coverage``); otherwise ``incomplete`` (it reached
     the end but skipped part of the path), ``lost`` (e_w exceeded 5 mm) or ``timeout`` (the
     duration ended first); a hardware-in-the-loop run can also end early as ``interrupted``
-    (Ctrl-C), ``link_lost``, ``device_error`` or ``watchdog``. ``reason`` says what happened
+    (Ctrl-C), ``link_lost``, ``device_error`` or ``watchdog``, and any run as ``discarded``
+    (a plant block could not complete a step: fmi2Discard). ``reason`` says what happened
     in one line.
     """
 
@@ -164,7 +166,7 @@ def _run(scenario: Scenario, scene: Scene, master: CoSimulation,
             k = upto
         else:
             outcome = "timeout"
-    except (KeyboardInterrupt, BridgeError) as error:
+    except (KeyboardInterrupt, BridgeError, FmuDiscard) as error:
         outcome, message = _ended_early(blocks["mirror"], error, master.time)
     result = _result(outcome, recorder.table(), loop, scene, scenario, message)
     timing = getattr(blocks["mirror"], "timing", None)
@@ -180,6 +182,8 @@ def _ended_early(mirror: Block, error: BaseException, time: float) -> tuple[str,
     the FMU, has nothing to stop)."""
     if isinstance(error, BridgeError):
         return error.status, str(error)
+    if isinstance(error, FmuDiscard):  # FMI 2.0: a discarded step must not be continued
+        return "discarded", f"{error} at t = {time:.3f} s; the run stops there"
     stop = getattr(mirror, "safe_stop", None)
     report = stop("Ctrl-C") if stop is not None else None
     return "interrupted", (f"Ctrl-C at t = {time:.3f} s"
