@@ -218,3 +218,43 @@ def test_a_discarded_step_ends_the_run_with_what_it_recorded(fmu_paths: dict) ->
     assert "fmi2DoStep returned discard" in result.reason and "t = 0.500 s" in result.reason
     assert result.series["time"][-1] == pytest.approx(0.5)
     assert 0.0 < result.coverage < 0.5 and np.isfinite(result.frames["e_w_mm"]).all()
+
+
+class _RunawayMirror(_DiscardingMirror):
+    """The mirror FMU, whose commands are replaced by a drift from ``after`` s on."""
+
+    def writer(self, names):
+        write = self.block.writer(names)
+
+        def drifting(values):
+            values = list(values)
+            if self.block.time >= self.after and names[0] == "target_a":
+                values[0] = 0.01 + 2.0 * (self.block.time - self.after) * 0.01
+            write(values)
+
+        return drifting
+
+    def do_step(self, t: float, h: float) -> None:
+        self.block.do_step(t, h)
+
+
+def test_a_run_that_leaves_the_path_is_lost_at_the_first_frame_beyond_5_mm(
+        fmu_paths: dict) -> None:
+    from cosim.run.metrics import GroundTruth
+    from cosim.run.plant import open_plant
+    from cosim.run.scene import build_scene
+
+    scenario = load_scenario("paper-static-helix")
+    scene = build_scene(scenario, fmu_paths)
+    blocks = open_plant(fmu_paths, scene.parameters)
+    blocks[0] = _RunawayMirror(blocks[0], after=1.0)
+    result = run_closed_loop(scenario, fmu_paths, blocks=blocks)
+    e_w = result.frames["e_w_mm"]
+    assert result.status == "lost" and "lost the path" in result.reason
+    assert e_w[-1] > 5.0 and (e_w[:-1] <= 5.0).all()
+    # e_w against the per-frame global search of the ground truth
+    truth = GroundTruth({s: scene.parameters[s] for s in ("left", "right")})
+    markers = result.references["first"]["world"]
+    for k in (0, len(e_w) // 2, len(e_w) - 1):
+        spot = np.array([result.frames[f"spot_{a}"][k] for a in "xyz"])
+        assert e_w[k] == pytest.approx(truth.track(spot, markers, None)["e_w_mm"], abs=1e-9)

@@ -221,7 +221,8 @@ class _FrameLoop:
             self.references["first"] = _reference(markers, self.scene)
             self.window = _tracking_window(markers, self.scene)
         self.last_markers = markers
-        record = {"time": time, **self.truth.track(spot, markers, self.hint, self.window),
+        followed, lost = self.truth.follow(spot, markers, self.hint, self.window, LOST_ERROR_MM)
+        record = {"time": time, **followed,
                   **command.diagnostics, "spot_x": float(spot[0]), "spot_y": float(spot[1]),
                   "spot_z": float(spot[2])}
         if command.finished:  # at the end: not path following, but where the path ended
@@ -230,7 +231,7 @@ class _FrameLoop:
         self.frames.append(record)
         self.markers.append(markers)
         self.hint = record["path_sigma"]
-        if record["e_w_mm"] > LOST_ERROR_MM:
+        if lost:
             return "lost"
         self.pending.append((apply_at, [*command.target, *command.velocity]))
         return "running"
@@ -269,6 +270,7 @@ def _result(outcome: str, series: dict, loop: _FrameLoop, scene: Scene,
     if loop.frames:  # the image errors of all frames at once, after the run
         spots = np.column_stack([table[f"spot_{a}"] for a in "xyz"])
         table.update(loop.truth.image_errors(spots, loop.markers))
+        table["e_w_mm"] = loop.truth.path_errors(spots, loop.markers)
     whole, converged = summarize(table, table["time"], settings["settle_time"])
     coverage = 0.0
     if loop.frames:

@@ -55,11 +55,31 @@ class _Polyline:
         self.length2 = np.einsum("ij,ij->i", self.along, self.along)
         self.dfine = np.diff(self.fine)
 
-    def distances(self, point: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Distance (m) from a point to each segment, and the parameter of each foot."""
-        t = np.clip(np.einsum("ij,ij->i", point - self.start, self.along) / self.length2, 0, 1)
-        foot = self.start + t[:, None] * self.along
-        return np.linalg.norm(foot - point, axis=1), self.fine[:-1] + t * self.dfine
+    def distances(self, point: np.ndarray,
+                  segments: slice = slice(None)) -> tuple[np.ndarray, np.ndarray]:
+        """Distance (m) from a point to each segment (of ``segments``), and the parameter of
+        each foot."""
+        start, along = self.start[segments], self.along[segments]
+        t = np.clip(np.einsum("ij,ij->i", point - start, along) / self.length2[segments], 0, 1)
+        foot = start + t[:, None] * along
+        return (np.linalg.norm(foot - point, axis=1),
+                self.fine[:-1][segments] + t * self.dfine[segments])
+
+    def around(self, hint: float, window: float) -> slice:
+        """The segments whose parameters reach within ``window`` of ``hint``."""
+        first = int(np.searchsorted(self.fine, hint - window, side="left")) - 1
+        last = int(np.searchsorted(self.fine, hint + window, side="right"))
+        return slice(max(first, 0), min(last, self.start.shape[0]))
+
+    def nearest(self, points: np.ndarray) -> np.ndarray:
+        """Distance (m) from each point (n, 3) to the polyline."""
+        out = np.empty(len(points))
+        for k in range(0, len(points), 256):  # bounded memory on long runs
+            p = points[k:k + 256, None, :]
+            t = np.clip(np.einsum("fij,ij->fi", p - self.start, self.along) / self.length2, 0, 1)
+            foot = self.start + t[..., None] * self.along
+            out[k:k + 256] = np.linalg.norm(foot - p, axis=2).min(axis=1)
+        return out
 
 
 def _segment_distances(point: np.ndarray, polyline: np.ndarray,
@@ -123,6 +143,32 @@ class GroundTruth:
         """e_w (mm), ``path_sigma`` and ``path_distance_mm`` at one frame (see path_position)."""
         e_w, sigma, tracked = _position(*self._geometry(markers).distances(spot), hint, window)
         return {"e_w_mm": e_w * 1e3, "path_sigma": sigma, "path_distance_mm": tracked * 1e3}
+
+    def follow(self, spot: np.ndarray, markers: np.ndarray, hint: float | None,
+               window: float, lost_mm: float) -> tuple[dict[str, float], bool]:
+        """What the loop needs at one frame: ``path_sigma`` and ``path_distance_mm`` (as
+        :meth:`track`), and whether e_w exceeds ``lost_mm``, looking only near ``hint`` unless
+        the spot is that far from the branch (e_w is at most the branch's distance); the e_w
+        of every frame comes after the run (:meth:`path_errors`)."""
+        polyline = self._geometry(markers)
+        if hint is not None:
+            distances, feet = polyline.distances(spot, polyline.around(hint, window))
+            near = np.abs(feet - hint) <= window
+            if near.any():
+                k = int(np.argmin(np.where(near, distances, np.inf)))
+                record = {"path_sigma": float(feet[k]), "path_distance_mm": distances[k] * 1e3}
+                lost = (record["path_distance_mm"] > lost_mm
+                        and self.track(spot, markers, hint, window)["e_w_mm"] > lost_mm)
+                return record, lost
+        record = self.track(spot, markers, hint, window)
+        return record, record.pop("e_w_mm") > lost_mm
+
+    def path_errors(self, spots: np.ndarray, markers: list[np.ndarray]) -> np.ndarray:
+        """e_w (mm) of every frame: spots (n, 3) and each frame's markers (N, 3), in m."""
+        out = np.empty(len(spots))
+        for first, end in _runs_of_equal(markers):
+            out[first:end] = self._geometry(markers[first]).nearest(spots[first:end]) * 1e3
+        return out
 
     def image_errors(self, spots: np.ndarray, markers: list[np.ndarray]) -> dict[str, np.ndarray]:
         """e_L, e_R (px, mm) and the true spot's pixels in each image, for every frame: spots
