@@ -87,6 +87,6 @@ def compare(label: str, samples: list[float], baseline: list[float] | None,
     if baseline:
         base = statistics.median(baseline)
         row.update(baseline=base, ratio=base / median)
-        text += f"   baseline {base * scale:9.2f} {unit}   {base / median:5.2f}x faster"
+        text += f"   baseline {base * scale:9.2f} {unit}   baseline / now {base / median:5.2f}"
     print(text)
     return row
