@@ -14,11 +14,14 @@ Examples
 from __future__ import annotations
 
 import argparse
+import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
-__all__ = ["main"]
+from lasersteer.errors import LasersteerError
+
+__all__ = ["main", "os_error_message"]
 
 EXIT_OK, EXIT_ERROR = 0, 1
 EXIT_INTERRUPTED = 130  # Ctrl-C, as a shell reports SIGINT
@@ -116,6 +119,30 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _number_in(low: float, high: float, *, low_open: bool = False) -> Callable[[str], float]:
+    """An argparse type: a finite number in [low, high] (or (low, high])."""
+    bounds = f"{'(' if low_open else '['}{low:g}, {high:g}]"
+
+    def number(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan  # refused below, as any number out of range
+        if not (low < value if low_open else low <= value) or not value <= high:
+            raise argparse.ArgumentTypeError(f"must be a number in {bounds}, got {text!r}")
+        return value
+
+    return number
+
+
+def _port(text: str) -> int:
+    """An argparse type: a TCP port, 0 (a free one) to 65535."""
+    value = int(text) if text.strip().isdigit() else -1
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"must be a TCP port in [0, 65535], got {text!r}")
+    return value
+
+
 RUN_EPILOG = """\
 examples:
   lasersteer run paper-static-helix
@@ -186,6 +213,8 @@ def _add_report(commands: argparse._SubParsersAction) -> None:
     report.add_argument("--fmu-dir", type=Path, default=None,
                         help="where to build the FMUs (default: build/fmu)")
     report.add_argument("--sections", nargs="+", default=None, metavar="SECTION",
+                        choices=("static", "table2", "table3", "table4", "table1", "table5",
+                                 "ablation", "unseen"),  # cosim.files.report.SECTIONS
                         help="only these sections: static table2 table3 table4 table1 table5 "
                              "ablation unseen (default: all)")
     report.add_argument("--families", nargs="+", default=None,
@@ -240,6 +269,7 @@ def _add_export(commands: argparse._SubParsersAction) -> None:
 
 def _freqresp(args: argparse.Namespace) -> int:
     from cosim.run.scenario import parse_override
+    from cosim.run.scene import check_fmu_parameters
     from fmu.build import build_fmu
     from hardware_bridge.freqresp import (
         measure_fmu,
@@ -249,6 +279,7 @@ def _freqresp(args: argparse.Namespace) -> int:
 
     fmu = build_fmu("MirrorS334", args.fmu_dir)
     params = dict(parse_override(text) for text in args.set)
+    check_fmu_parameters("mirror", params, fmu, prefix="freqresp --set ")
     if args.target == "fmu":
         measured = measure_fmu(fmu, params)
     else:
@@ -287,7 +318,7 @@ def _add_freqresp(commands: argparse._SubParsersAction) -> None:
     fr.add_argument("--set", action="append", default=[], metavar="PARAMETER=VALUE",
                     help="MirrorS334 parameter of the model (and of the emulator), repeatable")
     fr.add_argument("--axis", default="1", help="controller axis to sweep (default: 1)")
-    fr.add_argument("--unit-scale", type=float, default=1e-6,
+    fr.add_argument("--unit-scale", type=_number_in(0.0, 1.0, low_open=True), default=1e-6,
                     help="rad per device unit (default: 1e-6, urad)")
     fr.add_argument("--fmu-dir", type=Path, default=None,
                     help="where to build the FMU (default: build/fmu)")
@@ -308,7 +339,8 @@ def _emulator(args: argparse.Namespace) -> int:
         scenario = load_scenario(args.scenario, dict(parse_override(t) for t in args.set))
         options, what = emulator_options(scenario), f"the mirror of {scenario.name}"
     elif args.set:
-        raise ValueError("emulator --set needs --scenario (it overrides that scenario's values)")
+        raise LasersteerError("emulator --set needs --scenario (it overrides that scenario's "
+                              "values)")
     server = VirtualE727Server(args.host, args.port,
                                fmu_path=build_fmu("MirrorS334", args.fmu_dir), **options).start()
     host, port = server.address
@@ -335,7 +367,7 @@ def _add_emulator(commands: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter)
     emulator.add_argument("--host", default="127.0.0.1",
                           help="address to bind (default: 127.0.0.1, loopback only)")
-    emulator.add_argument("--port", type=int, default=50000,
+    emulator.add_argument("--port", type=_port, default=50000,
                           help="TCP port (default: 50000 as the E-727; 0 picks a free one)")
     emulator.add_argument("--fmu-dir", type=Path, default=None,
                           help="where to build the FMUs (default: build/fmu)")
@@ -400,9 +432,9 @@ def _add_transfer_path(commands: argparse._SubParsersAction) -> None:
     transfer.add_argument("--out", type=Path, required=True, help="results folder")
     transfer.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                           help="override a scenario value (a TOML value); repeatable")
-    transfer.add_argument("--noise", type=float, default=0.0,
+    transfer.add_argument("--noise", type=_number_in(0.0, 255.0), default=0.0,
                           help="sensor noise, grey levels (std, default 0)")
-    transfer.add_argument("--blur", type=float, default=0.0,
+    transfer.add_argument("--blur", type=_number_in(0.0, 100.0), default=0.0,
                           help="Gaussian blur, px (default 0)")
     transfer.add_argument("--seed", type=int, default=0, help="sensor noise seed (default 0)")
     transfer.add_argument("--fmu-dir", type=Path, default=None,
@@ -505,7 +537,8 @@ def _parser() -> argparse.ArgumentParser:
                     "bench-like scene; prints the measured figures and writes CSV, JSON, PNG.")
     sweep.add_argument("--out", type=Path, default=Path("results/plant-sweep"),
                        help="results folder (default: results/plant-sweep)")
-    sweep.add_argument("--duration", type=float, default=2.0, help="simulated time, s")
+    sweep.add_argument("--duration", type=_number_in(0.0, 600.0, low_open=True), default=2.0,
+                       help="simulated time, s (at most 600)")
     sweep.add_argument("--fmu-dir", type=Path, default=None,
                        help="where to build the FMUs (default: build/fmu)")
     sweep.set_defaults(func=_plant_sweep)
@@ -513,20 +546,39 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the command line; returns the process exit code."""
-    from fmu.build import BuildError
-    from fmu.loading import FmuCallError
-    from hardware_bridge.errors import BridgeError
+    """Run the command line; returns the process exit code.
 
+    The project's own errors (``LasersteerError``), the expected OS-level problems (a missing
+    file, a permission) and running out of memory end in one line ``lasersteer: error: ...``
+    and exit code 1; Ctrl-C in one line and exit code 130. Anything else is a bug and shows as
+    one (a traceback).
+    """
     args = _parser().parse_args(argv)
     try:
         return args.func(args)
-    except (BuildError, FmuCallError, ValueError, KeyError, OSError, BridgeError) as error:
-        print(f"lasersteer: error: {error}", file=sys.stderr)
-        return EXIT_ERROR
+    except LasersteerError as error:
+        return _failed(str(error))
+    except OSError as error:
+        return _failed(os_error_message(error))
+    except MemoryError as error:
+        return _failed(f"out of memory{f': {error}' if str(error) else ''}")
     except KeyboardInterrupt:  # outside a run's loop (which saves its results itself)
         print("lasersteer: interrupted (Ctrl-C)", file=sys.stderr)
         return EXIT_INTERRUPTED
+
+
+def _failed(message: str) -> int:
+    print(f"lasersteer: error: {message}", file=sys.stderr)
+    return EXIT_ERROR
+
+
+def os_error_message(error: OSError) -> str:
+    """An OS-level error as the user reads it: ``results/x/summary.json: Permission denied``
+    (the file or files, then the system's reason), or the error's own text."""
+    if not error.strerror:
+        return str(error)
+    files = [str(f) for f in (error.filename, error.filename2) if f is not None]
+    return f"{' -> '.join(files)}: {error.strerror}" if files else error.strerror
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ from pathlib import Path
 import fmpy
 
 from fmu.spec import ModelSpec, load_spec, render_header, render_model_description
+from lasersteer.errors import LasersteerError
 
 __all__ = [
     "MODEL_NAMES",
@@ -50,7 +51,7 @@ SANITIZER_CFLAGS = ("-fsanitize=address,undefined,float-cast-overflow,float-divi
 StartValue = float | int | bool
 
 
-class BuildError(RuntimeError):
+class BuildError(LasersteerError, RuntimeError):
     """An FMU could not be built: no compiler, a compile error, or a bad model table."""
 
 

@@ -36,6 +36,8 @@ from fmpy.fmi2 import (
     fmi2ValueReference,
 )
 
+from lasersteer.errors import LasersteerError
+
 __all__ = ["CallLogger", "FmuBlock", "FmuCallError", "FmuDiscard", "LogMessage"]
 
 Value = float | int | bool
@@ -64,7 +66,7 @@ class LogMessage:
     message: str
 
 
-class FmuCallError(RuntimeError):
+class FmuCallError(LasersteerError, RuntimeError):
     """An FMI call returned fmi2Error or fmi2Fatal; carries the FMU's own explanation."""
 
     def __init__(self, instance_name: str, function: str, status: str,

@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
+from lasersteer.errors import LasersteerError
+
 __all__ = ["ModelSpec", "Variable", "load_spec", "render_header", "render_model_description"]
 
 TYPES = ("Real", "Integer", "Boolean")
@@ -36,7 +38,7 @@ UNITS = {
 }
 
 
-class SpecError(ValueError):
+class SpecError(LasersteerError, ValueError):
     """A ``variables.toml`` that cannot describe a model."""
 
 

@@ -10,6 +10,8 @@ import signal
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 
+from hardware_bridge.errors import BridgeError
+
 __all__ = ["emulator_process"]
 
 
@@ -25,10 +27,10 @@ def emulator_process(fmu_path: Path, axes: tuple[str, str] = ("1", "2"), unit: f
     process.start()
     try:
         if not ours.poll(start_timeout):
-            raise RuntimeError(f"the virtual E-727 did not start within {start_timeout:g} s")
+            raise BridgeError(f"the virtual E-727 did not start within {start_timeout:g} s")
         answer = ours.recv()
         if isinstance(answer, str):
-            raise RuntimeError(f"the virtual E-727 did not start: {answer}")
+            raise BridgeError(f"the virtual E-727 did not start: {answer}")
         yield answer
     finally:
         with contextlib.suppress(OSError):

@@ -6,10 +6,12 @@ No pipython here, so that the closed loop and the CLI can catch these without lo
 
 from __future__ import annotations
 
+from lasersteer.errors import LasersteerError
+
 __all__ = ["AddressError", "BridgeError", "DeviceError", "LinkLost", "LoopStalled"]
 
 
-class BridgeError(RuntimeError):
+class BridgeError(LasersteerError, RuntimeError):
     """The controller refused, failed or went silent; the message says whether the mirror was
     stopped (see ``session.StopReport``).
 
@@ -51,5 +53,5 @@ class LoopStalled(BridgeError):  # noqa: N818 - reads as what happened
     status = "watchdog"
 
 
-class AddressError(ValueError):
+class AddressError(LasersteerError, ValueError):
     """A controller address that is not ``HOST:PORT``, ``usb:SERIAL`` or ``rs232:PORT:BAUD``."""

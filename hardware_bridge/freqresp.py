@@ -23,7 +23,7 @@ from scipy.optimize import least_squares
 
 from fmu.loading import FmuBlock
 from hardware_bridge.address import Address, parse_address
-from hardware_bridge.errors import DeviceError
+from hardware_bridge.errors import BridgeError, DeviceError
 
 if TYPE_CHECKING:
     from hardware_bridge.session import DeviceSession
@@ -239,10 +239,9 @@ def measure_device(session: DeviceSession, axis: str, frequencies: tuple[float, 
 
     Raises
     ------
-    ValueError
-        The sweep would leave the travel.
     BridgeError
-        The controller failed or went silent (``LinkLost``, ``DeviceError``).
+        The sweep would leave the travel; the controller failed or went silent
+        (``LinkLost``, ``DeviceError``).
     """
     device = session.device
     servo = float(session.call("SPA?", device.qSPA, axis, SERVO_UPDATE_TIME)[axis][
@@ -268,7 +267,7 @@ def _check_sweep_travel(session: DeviceSession, axis: str, centre: float,
                         amplitude: float) -> None:
     low, high = session.travel()[axis]
     if not (amplitude > 0 and low <= centre - amplitude / 2 and centre + amplitude / 2 <= high):
-        raise ValueError(f"freqresp amplitude {amplitude:g} (peak to peak, device units) around "
+        raise BridgeError(f"freqresp amplitude {amplitude:g} (peak to peak, device units) around "
                          f"axis {axis} at {centre:g} must stay inside its travel "
                          f"[{low:g}, {high:g}]")
 

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from lasersteer.errors import LasersteerError
+
 __all__ = ["VisionError", "as_gray_image", "as_pixel_points"]
 
 
-class VisionError(ValueError):
+class VisionError(LasersteerError, ValueError):
     """A vision step cannot give a result from its input: too few features to estimate F
     (e.g. a textureless scene), a degenerate rectification, a path off the image."""
 

@@ -131,17 +131,20 @@ def _check_inside(points: np.ndarray, image_shape: tuple[int, int], where: str) 
 
 
 def _read_csv(path: Path) -> np.ndarray:
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except UnicodeDecodeError as error:
+        raise VisionError(f"{path} is not UTF-8 text: {error}") from None
     rows = []
-    with path.open(newline="") as handle:
-        for number, row in enumerate(csv.reader(handle), start=1):
-            if not row or row[0].lstrip().startswith("#"):
-                continue
-            try:
-                rows.append((float(row[0]), float(row[1])))
-            except (ValueError, IndexError):
-                if rows:
-                    raise VisionError(f"{path}:{number}: expected two numbers u, v, got "
-                                      f"{','.join(row)!r}") from None
+    for number, row in enumerate(csv.reader(lines), start=1):
+        if not row or row[0].lstrip().startswith("#"):
+            continue
+        try:
+            rows.append((float(row[0]), float(row[1])))
+        except (ValueError, IndexError):
+            if rows:
+                raise VisionError(f"{path}:{number}: expected two numbers u, v, got "
+                                  f"{','.join(row)!r}") from None
     return np.array(rows, float).reshape(-1, 2)
 
 
@@ -149,11 +152,17 @@ _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 
 
 def _read_svg(path: Path) -> np.ndarray:
-    root = ET.parse(path).getroot()
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as error:
+        raise VisionError(f"{path} is not SVG (XML): {error}") from None
     for element in root.iter():
         tag = element.tag.rsplit("}", 1)[-1]
         if tag in ("polyline", "polygon") and element.get("points"):
             values = [float(x) for x in re.findall(_NUMBER, element.get("points"))]
+            if len(values) % 2:
+                raise VisionError(f"{path}: <{tag}> points must be x, y pairs, got "
+                                  f"{len(values)} numbers")
             return np.array(values, float).reshape(-1, 2)
         if tag == "path" and element.get("d"):
             return _svg_path_points(element.get("d"))
@@ -175,6 +184,10 @@ def _svg_path_points(d: str, samples: int = 16) -> np.ndarray:
         need = {"M": 2, "L": 2, "H": 1, "V": 1, "C": 6}.get(kind)
         if need is None:
             raise VisionError(f"SVG path command {command!r} is not supported (M L H V C Z)")
+        if len(tokens[i:i + need]) < need or not all(re.fullmatch(_NUMBER, t)
+                                                      for t in tokens[i:i + need]):
+            raise VisionError(f"SVG path command {command!r} needs {need} numbers, got "
+                              f"{' '.join(tokens[i:i + need])!r}")
         args = [float(t) for t in tokens[i:i + need]]
         i += need
         base = current if relative else np.zeros(2)

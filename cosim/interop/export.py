@@ -54,6 +54,7 @@ from cosim.run.scenario import Scenario, ScenarioError, load_scenario
 from cosim.run.scene import build_scene, check_fmu_parameters
 from fmu.build import MODEL_NAMES, REPO_ROOT, build_fmu, build_fmus, default_build_dir
 from fmu.spec import UNITS
+from lasersteer.errors import LasersteerError
 
 __all__ = [
     "COMPONENTS_SUFFIX",
@@ -94,7 +95,7 @@ _SSP_KIND = {"input": "input", "output": "output", "parameter": "parameter"}
 _BASE_UNIT_KEYS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
 
 
-class ExportError(ValueError):
+class ExportError(LasersteerError, ValueError):
     """An export that cannot be written (e.g. ``--out`` is a folder of something else)."""
 
 

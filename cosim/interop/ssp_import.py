@@ -32,6 +32,7 @@ from lxml import etree
 from cosim.run.master import Connection
 from cosim.run.plant import MODEL_OF, PLANT_ORDER
 from fmu.loading import FmuBlock
+from lasersteer.errors import LasersteerError
 
 __all__ = ["SspError", "SspPlant", "SspSystem", "open_ssp_plant", "read_ssp"]
 
@@ -42,7 +43,7 @@ NS = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
       "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations"}
 
 
-class SspError(ValueError):
+class SspError(LasersteerError, ValueError):
     """An SSP archive this master cannot run; the message names the file and the element."""
 
 

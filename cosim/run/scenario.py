@@ -2,9 +2,15 @@
 
 A scenario is validated on load against ``SCHEMA``: unknown sections or keys, wrong types and
 out-of-range values raise ``ScenarioError`` naming the field, e.g.
-``scenario controller.alpha1 must be > 0, got -0.4``. Plant sections (``mirror``, ``target``)
-pass FMU parameters through; they are checked against the FMU's model description later, by
-name and range, before anything runs.
+``scenario controller.alpha1 must be > 0, got -0.4``; the entries of lists are checked too,
+each named by its index (``scenario cameras.left_position[1] must be a number, got 'a'``).
+Plant sections (``mirror``, ``target``) pass FMU parameters through; they are checked against
+the FMU's model description later, by name and range, and the scene they make is checked
+(``cosim.run.scene_geometry``: the path in front of the mirror and of both cameras, and in
+both images), before anything runs.
+
+A scenario file is UTF-8 TOML with at least one section: an empty file is refused (write an
+empty ``[scenario]`` table to run every default).
 """
 
 from __future__ import annotations
@@ -12,6 +18,7 @@ from __future__ import annotations
 import copy
 import math
 import tomllib
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -19,18 +26,41 @@ from typing import Any
 from controllers.registry import CONTROLLERS, DEFAULT_CONTROLLER, controller_settings
 from controllers.settings import Setting
 from fmu.build import REPO_ROOT
+from lasersteer.errors import LasersteerError
 
 __all__ = ["SCENARIO_DIR", "Scenario", "ScenarioError", "list_scenarios", "load_scenario"]
 
 SCENARIO_DIR = REPO_ROOT / "scenarios"
 
 
-class ScenarioError(ValueError):
+class ScenarioError(LasersteerError, ValueError):
     """A scenario file or override that cannot be run."""
 
 
+NUMBER = Setting(float, 0.0)        # a list entry: a finite number
+NAME = Setting(str, "")             # a list entry: a string
+MAX_RECORD_BYTES = 2e9              # the closed loop's record of every master step, at most
+RECORD_COLUMNS = 15                 # what it records per step: time and 14 plant values
+MIN_BASELINE = 1e-3                 # m: two cameras closer than this are at the same place
+
+
+@dataclass(frozen=True)
+class ListSetting(Setting):
+    """A list whose entries are checked too, each named by its index (``cameras.look_at[1]``).
+
+    ``entry`` is what each entry must be; with ``columns``, the list holds rows of that many
+    entries (a matrix, [x, y] points; ``row`` names one in messages); ``footprint``: rows are
+    points in target footprint units, within its unit disc (``|[x, y]| <= 1``).
+    """
+
+    entry: Setting = NUMBER
+    columns: int | None = None
+    row: str = ""
+    footprint: bool = False
+
+
 def _vec(default: list, doc: str = "") -> Setting:
-    return Setting(list, default, length=3, doc=doc)
+    return ListSetting(list, default, length=3, doc=doc)
 
 
 SCHEMA: dict[str, dict[str, Setting]] = {
@@ -57,11 +87,12 @@ SCHEMA: dict[str, dict[str, Setting]] = {
         "rho_end": Setting(float, 0.85, 0.0, 1.0),
         "phi_start": Setting(float, 0.0, -100.0, 100.0, doc="rad"),
         "turns": Setting(float, 1.5, -20.0, 20.0),
-        "start": Setting(list, [-0.7, 0.0], length=2, doc="line/sine start, footprint units"),
-        "end": Setting(list, [0.7, 0.0], length=2, doc="line/sine end, footprint units"),
+        "start": ListSetting(list, [-0.7, 0.0], length=2, doc="line/sine start, footprint units"),
+        "end": ListSetting(list, [0.7, 0.0], length=2, doc="line/sine end, footprint units"),
         "amplitude": Setting(float, 0.2, 0.0, 1.0, doc="sine amplitude, footprint units"),
         "periods": Setting(float, 1.5, 0.0, 20.0, doc="sine periods along the line"),
-        "points": Setting(list, [], doc="kind = points: [[x, y], ...] in footprint units"),
+        "points": ListSetting(list, [], columns=2, row="an [x, y] pair", footprint=True,
+                              doc="kind = points: [[x, y], ...] in footprint units"),
         "width": Setting(float, 0.7, 0.0, 1.0, low_open=True,
                          doc="figure-eight / lissajous: half width (x), footprint units"),
         "height": Setting(float, 0.4, 0.0, 1.0, low_open=True,
@@ -81,17 +112,17 @@ SCHEMA: dict[str, dict[str, Setting]] = {
         "focal_length": Setting(float, 900.0, 0.0, 1e6, low_open=True, doc="fx = fy (px)"),
         "cx": Setting(float, 320.0), "cy": Setting(float, 240.0),
         "width": Setting(int, 640, 1, 100000), "height": Setting(int, 480, 1, 100000),
-        "distortion": Setting(list, [0.0] * 5, length=5, doc="k1 k2 p1 p2 k3"),
+        "distortion": ListSetting(list, [0.0] * 5, length=5, doc="k1 k2 p1 p2 k3"),
         "noise_type": Setting(str, "none", choices=("none", "uniform", "gaussian")),
         "noise_amplitude": Setting(float, 0.0, 0.0, 100.0, doc="px"),
         "latency_frames": Setting(int, 0, 0, 16),
         "left_position": _vec([-0.04, 0.035, -0.02], "camera centre (m, world)"),
         "right_position": _vec([0.04, 0.035, -0.02]),
         "look_at": _vec([0.0, 0.0, 0.1], "point both cameras aim at (m, world)"),
-        "left_rotation": Setting(list, [], doc="the left camera's axes in the world as a "
-                                               "rotation vector (rad), instead of aiming it "
-                                               "at look_at; [] aims it"),
-        "right_rotation": Setting(list, [], doc="the same for the right camera"),
+        "left_rotation": ListSetting(list, [], doc="the left camera's axes in the world as a "
+                                                   "rotation vector (rad), instead of aiming "
+                                                   "it at look_at; [] aims it"),
+        "right_rotation": ListSetting(list, [], doc="the same for the right camera"),
     },
     "controller": {},   # "name" and the named controller's declared settings (below)
     "calibration": {
@@ -102,8 +133,9 @@ SCHEMA: dict[str, dict[str, Setting]] = {
         "right_translation": _vec([0.04, 0.035, -0.02], "0t_R (m)"),
         "left_rotation": _vec([0.0, 0.0, 0.0], "0R_L as a rotation vector (rad)"),
         "right_rotation": _vec([0.0, 0.0, 0.0]),
-        "mirror_jacobian_inverse": Setting(list, [[0.7071, 0.0], [0.0, 0.5]], length=2,
-                                         doc="D^-1; default: a 45-degree mount"),
+        "mirror_jacobian_inverse": ListSetting(list, [[0.7071, 0.0], [0.0, 0.5]], length=2,
+                                               columns=2, doc="D^-1; default: a 45-degree "
+                                                              "mount"),
         "working_distance": Setting(float, 0.1, 0.0, 100.0, low_open=True, doc="m"),
         "translation_error": Setting(float, 0.0, 0.0, 1.0, doc="source = truth: relative error"),
         "rotation_error_deg": Setting(float, 0.0, 0.0, 45.0, doc="source = truth"),
@@ -114,7 +146,8 @@ SCHEMA: dict[str, dict[str, Setting]] = {
                         doc="the mirror block: the FMU, the virtual E-727, or a real E-727"),
         "address": Setting(str, "127.0.0.1:50000",
                          doc="the E-727: HOST:PORT (TCP), usb:SERIAL or rs232:PORT:BAUD"),
-        "axes": Setting(list, ["1", "2"], length=2, doc="the controller's axis names"),
+        "axes": ListSetting(list, ["1", "2"], length=2, entry=NAME,
+                            doc="the controller's axis names"),
         "unit_scale": Setting(float, 1e-6, 0.0, 1.0, low_open=True, doc="rad per device unit"),
         "safety_margin": Setting(float, 0.02, 0.0, 0.5, doc="share of the travel kept free"),
     },
@@ -202,12 +235,39 @@ def _check_value(where: str, spec: Setting, value: Any) -> Any:
         raise ScenarioError(f"scenario {where} must be one of {list(spec.choices)}, got {value!r}")
     if spec.length is not None and len(value) != spec.length:
         raise ScenarioError(f"scenario {where} must have {spec.length} entries, got {len(value)}")
+    if isinstance(spec, ListSetting):
+        return _check_entries(where, spec, value)
     if spec.low is not None and (value <= spec.low if spec.low_open else value < spec.low):
         op = ">" if spec.low_open else ">="
         raise ScenarioError(f"scenario {where} must be {op} {spec.low:g}, got {value!r}")
     if spec.high is not None and value > spec.high:
         raise ScenarioError(f"scenario {where} must be <= {spec.high:g}, got {value!r}")
     return value
+
+
+def _check_entries(where: str, spec: ListSetting, value: list) -> list:
+    """Each entry of a list (each row's, for a matrix or points), named by its index."""
+    if spec.columns is None:
+        return [_check_value(f"{where}[{k}]", spec.entry, x) for k, x in enumerate(value)]
+    rows = []
+    for i, row in enumerate(value):
+        if not isinstance(row, list) or len(row) != spec.columns:
+            if spec.length is not None:
+                raise ScenarioError(f"scenario {where} must be a {spec.length}x{spec.columns} "
+                                    "list")
+            raise ScenarioError(f"scenario {where}[{i}] must be {spec.row}, got {row!r}")
+        rows.append([_check_value(f"{where}[{i}][{j}]", spec.entry, x)
+                     for j, x in enumerate(row)])
+        if spec.footprint:
+            _check_in_footprint(f"{where}[{i}]", rows[-1])
+    return rows
+
+
+def _check_in_footprint(where: str, point: Sequence[float]) -> None:
+    radius = math.hypot(*point)
+    if radius > 1.0:
+        raise ScenarioError(f"scenario {where} must lie within the target footprint "
+                            f"(|[x, y]| <= 1), got {list(point)} ({radius:.3g} from its centre)")
 
 
 PASS_THROUGH = ("mirror", "target", "sweep")   # checked against the FMUs / expanded later
@@ -292,6 +352,17 @@ def _check_sweep(data: dict[str, dict[str, Any]]) -> None:
 
 
 def _check_relations(data: dict[str, dict[str, Any]]) -> None:
+    """What no single field shows: the steps and frames fit, the record fits in memory, the
+    cameras are a stereo pair, D^-1 can be inverted, the path has points."""
+    _check_timing(data)
+    _check_record_size(data["scenario"])
+    _check_cameras(data["cameras"])
+    _check_calibration(data["calibration"])
+    _check_path_points(data["path"])
+    _check_axes(data["hardware"]["axes"])
+
+
+def _check_timing(data: dict[str, dict[str, Any]]) -> None:
     s = data["scenario"]
     if s["step_size"] > s["duration"]:
         raise ScenarioError(f"scenario scenario.step_size must be <= scenario.duration "
@@ -306,17 +377,94 @@ def _check_relations(data: dict[str, dict[str, Any]]) -> None:
     if abs(ratio - round(ratio)) > 1e-6 * ratio:
         raise ScenarioError(f"scenario scenario.step_size must divide the frame period "
                             f"{period:g} s, got {s['step_size']:g}")
+
+
+def record_bytes(settings: dict[str, Any]) -> float:
+    """Bytes of the closed loop's record of ``[scenario]``: its capacity (master steps) times
+    ``RECORD_COLUMNS`` float64 values."""
+    return (settings["duration"] / settings["step_size"] + 2) * RECORD_COLUMNS * 8
+
+
+def _check_record_size(settings: dict[str, Any]) -> None:
+    """Refuse, before anything is allocated, a run whose record would not fit in memory."""
+    size = record_bytes(settings)
+    if size > MAX_RECORD_BYTES:
+        steps = settings["duration"] / settings["step_size"]
+        raise ScenarioError(
+            f"scenario scenario.duration / scenario.step_size = {settings['duration']:g} s / "
+            f"{settings['step_size']:g} s = {steps:.3g} master steps, whose record "
+            f"({RECORD_COLUMNS} values of 8 bytes a step) needs {size / 1e9:.3g} GB, above the "
+            f"{MAX_RECORD_BYTES / 1e9:g} GB bound; shorten scenario.duration or lengthen "
+            f"scenario.step_size")
+
+
+def _check_cameras(cameras: dict[str, Any]) -> None:
     for side in ("left", "right"):
-        rotation = data["cameras"][f"{side}_rotation"]
+        rotation = cameras[f"{side}_rotation"]
         if len(rotation) not in (0, 3):
             raise ScenarioError(f"scenario cameras.{side}_rotation must be [] or a rotation "
                                 f"vector of 3 entries, got {len(rotation)}")
-    d_inv = data["calibration"]["mirror_jacobian_inverse"]
-    if not all(isinstance(r, list) and len(r) == 2 for r in d_inv):
-        raise ScenarioError("scenario calibration.mirror_jacobian_inverse must be a 2x2 list")
-    if data["path"]["kind"] == "points" and len(data["path"]["points"]) < 2:
+        if not rotation:
+            _check_aim(side, cameras[f"{side}_position"], cameras["look_at"])
+    _check_apart("cameras", "left_position", "right_position", cameras)
+
+
+def _check_aim(side: str, position: list[float], target: list[float]) -> None:
+    """A camera aimed at ``look_at`` (``cosim.run.plant.look_at``, world -y up in the image)
+    needs a view direction, and one that is not along the world y axis."""
+    forward = [b - a for a, b in zip(position, target, strict=True)]
+    length = math.hypot(*forward)
+    if length < MIN_BASELINE:
+        raise ScenarioError(f"scenario cameras.look_at must be at least {MIN_BASELINE * 1e3:g} "
+                            f"mm from cameras.{side}_position (the {side} camera aims at it), "
+                            f"got {target} and {position}")
+    if math.hypot(forward[0], forward[2]) < 1e-9 * length:
+        raise ScenarioError(f"scenario cameras.{side}_position: the {side} camera would look "
+                            f"along the world y axis at cameras.look_at, which leaves its "
+                            f"image's up direction (world -y) undefined; move it or give "
+                            f"cameras.{side}_rotation")
+
+
+def _check_apart(section: str, left: str, right: str, values: dict[str, Any]) -> None:
+    """Two cameras (true or rough) at least ``MIN_BASELINE`` apart: a stereo pair."""
+    gap = math.dist(values[left], values[right])
+    if gap < MIN_BASELINE:
+        raise ScenarioError(f"scenario {section}.{right} must be at least "
+                            f"{MIN_BASELINE * 1e3:g} mm from {section}.{left} (two cameras at "
+                            f"one place see no depth), got {values[right]}, "
+                            f"{gap * 1e3:.3g} mm away")
+
+
+def _check_calibration(cal: dict[str, Any]) -> None:
+    (a, b), (c, d) = cal["mirror_jacobian_inverse"]
+    scale = max(abs(a), abs(b), abs(c), abs(d))
+    if abs(a * d - b * c) <= 1e-9 * scale * scale:
+        raise ScenarioError(f"scenario calibration.mirror_jacobian_inverse must be invertible "
+                            f"(D^-1 maps the beam's rotation to the mirror's tilts), got "
+                            f"{cal['mirror_jacobian_inverse']} (determinant {a * d - b * c:g})")
+    if cal["source"] == "explicit":
+        _check_apart("calibration", "left_translation", "right_translation", cal)
+
+
+def _check_path_points(path: dict[str, Any]) -> None:
+    if path["kind"] != "points":
+        return
+    points = path["points"]
+    if len(points) < 2:
         raise ScenarioError("scenario path.points needs at least 2 [x, y] points for kind = "
                             "'points'")
+    if all(p == points[0] for p in points):
+        raise ScenarioError(f"scenario path.points needs at least 2 distinct [x, y] points for "
+                            f"kind = 'points', got {len(points)} times {points[0]}")
+
+
+def _check_axes(axes: list[str]) -> None:
+    for k, name in enumerate(axes):
+        if not name or " " in name or not name.isprintable():
+            raise ScenarioError(f"scenario hardware.axes[{k}] must be an axis name without "
+                                f"spaces, got {name!r}")
+    if axes[0] == axes[1]:
+        raise ScenarioError(f"scenario hardware.axes must name two distinct axes, got {axes}")
 
 
 def list_scenarios() -> dict[str, Path]:
@@ -325,20 +473,51 @@ def list_scenarios() -> dict[str, Path]:
 
 
 def read_named_toml(name_or_path: str | Path, shipped: dict[str, Path], kind: str,
-                    error: type[ValueError]) -> tuple[Path, dict[str, Any]]:
-    """A shipped file by name, or a TOML file by path: (its path, its parsed content)."""
+                    error: type[LasersteerError]) -> tuple[Path, dict[str, Any]]:
+    """A shipped file by name, or a TOML file by path: (its path, its parsed content).
+
+    ``error`` (naming the file) for a file that is missing, not UTF-8 (with the byte's position
+    and its line) or not TOML; an ``OSError`` (a permission) as it comes.
+    """
     path = shipped.get(str(name_or_path), Path(name_or_path))
     if not path.is_file():
         raise error(f"no {kind} '{name_or_path}': not a file, and not one of {sorted(shipped)}")
     try:
-        return path, tomllib.loads(path.read_text())
+        return path, tomllib.loads(_utf8_text(path, kind, error))
     except tomllib.TOMLDecodeError as parse_error:
         raise error(f"{kind} file {path}: {parse_error}") from None
 
 
+def _utf8_text(path: Path, kind: str, error: type[LasersteerError]) -> str:
+    """The file's text (TOML is UTF-8), or ``error`` naming the file, the first byte that is
+    not UTF-8, its position and the line it is on."""
+    data = path.read_bytes()
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as bad:
+        begin = data.rfind(b"\n", 0, bad.start) + 1
+        end = data.find(b"\n", bad.start)
+        text = data[begin:end if end >= 0 else len(data)].decode("utf-8", "replace")
+        line = data.count(b"\n", 0, bad.start) + 1
+        raise error(f"{kind} file {path} is not UTF-8 text: byte 0x{data[bad.start]:02x} at "
+                    f"position {bad.start} (line {line}, column {bad.start - begin + 1}: "
+                    f"{text.strip()[:80]!r}); save it as UTF-8") from None
+
+
 def load_scenario(name_or_path: str | Path, overrides: dict[str, Any] | None = None) -> Scenario:
-    """Load a shipped scenario by name, or a TOML file by path, and validate it."""
+    """Load a shipped scenario by name, or a TOML file by path, and validate it.
+
+    Raises
+    ------
+    ScenarioError
+        Naming the file and the field: ``case.toml: scenario controller.alpha1 must be > 0,
+        got -0.4``; also for a file that is empty, not UTF-8 or not TOML.
+    """
     path, raw = read_named_toml(name_or_path, list_scenarios(), "scenario", ScenarioError)
+    if not raw:
+        raise ScenarioError(f"scenario file {path} has no section: a scenario needs at least "
+                            f"one of {sorted(SCHEMA)} (an empty [scenario] table runs every "
+                            f"default)")
     try:
         data = validate(raw)
     except ScenarioError as error:

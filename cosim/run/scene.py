@@ -16,6 +16,7 @@ from controllers.path import PathCurve
 from controllers.trifocal import RoughCalibration
 from cosim.run.plant import camera_parameters, look_at, marker_parameters
 from cosim.run.scenario import Scenario, ScenarioError
+from cosim.run.scene_geometry import check_in_front_of_mirror, check_in_view
 from fmu.loading import FmuBlock
 
 __all__ = ["Scene", "build_scene", "path_surface_coordinates"]
@@ -185,9 +186,15 @@ def _perturb(rotation: np.ndarray, translation: np.ndarray, cal: dict,
     return error @ rotation, translation + shift * np.linalg.norm(translation)
 
 
-def check_fmu_parameters(section: str, values: dict, fmu: Path) -> None:
-    """Scenario plant parameters against the FMU's model description: names and ranges."""
+def check_fmu_parameters(section: str, values: dict, fmu: Path,
+                         prefix: str | None = None) -> None:
+    """Scenario plant parameters against the FMU's model description: names and ranges.
+
+    ScenarioError names the field ``prefix + name`` (default prefix ``scenario <section>.``).
+    """
     from fmpy import read_model_description
+
+    prefix = f"scenario {section}." if prefix is None else prefix
 
     variables = {v.name: v for v in read_model_description(str(fmu)).modelVariables
                  if v.causality == "parameter"}
@@ -195,15 +202,15 @@ def check_fmu_parameters(section: str, values: dict, fmu: Path) -> None:
         var = variables.get(name)
         if var is None:
             known = sorted(n for n in variables if not n.startswith("marker_"))
-            raise ScenarioError(f"scenario {section}.{name} is not a parameter of "
+            raise ScenarioError(f"{prefix}{name} is not a parameter of "
                                 f"{fmu.stem}; expected one of {known}")
         expected = {"Real": (int, float), "Integer": (int,), "Boolean": (bool,)}[var.type]
         if isinstance(value, bool) != (var.type == "Boolean") or not isinstance(value, expected):
-            raise ScenarioError(f"scenario {section}.{name} must be a {var.type}, got {value!r}")
+            raise ScenarioError(f"{prefix}{name} must be a {var.type}, got {value!r}")
         low = float(var.min) if var.min is not None else -math.inf
         high = float(var.max) if var.max is not None else math.inf
         if var.type != "Boolean" and not low <= value <= high:
-            raise ScenarioError(f"scenario {section}.{name} must be in [{low:g}, {high:g}], "
+            raise ScenarioError(f"{prefix}{name} must be in [{low:g}, {high:g}], "
                                 f"got {value!r}")
 
 
@@ -218,7 +225,10 @@ def build_scene(scenario: Scenario, fmu_paths: dict[str, Path]) -> Scene:
     probe = _MirrorProbe(fmu_paths["MirrorS334"], scenario["mirror"])
     try:
         markers = _markers_world(fmu_paths["DeformableTarget"], target, len(rho))
-        start = _offset_start(markers, probe, scenario["path"]["start_offset_mm"] * 1e-3)
+        pivot, beam = probe.beam(np.zeros(2))
+        check_in_front_of_mirror(markers, pivot, beam)
+        check_in_view(markers, cameras, scenario["cameras"])
+        start = _offset_start(markers, pivot, scenario["path"]["start_offset_mm"] * 1e-3)
         angles = probe.aim(start)
         calibration = _rough_calibration(scenario, cameras, probe.mirror_frame(), rng)
     finally:
@@ -228,9 +238,9 @@ def build_scene(scenario: Scenario, fmu_paths: dict[str, Path]) -> Scene:
                  scenario["controller"]["speed"])
 
 
-def _offset_start(markers: np.ndarray, probe: _MirrorProbe, offset: float) -> np.ndarray:
-    """The first marker, moved sideways (across the path, on the surface) by ``offset``."""
-    origin, _ = probe.beam(np.zeros(2))
+def _offset_start(markers: np.ndarray, origin: np.ndarray, offset: float) -> np.ndarray:
+    """The first marker, moved sideways (across the path, on the surface, seen from the beam's
+    ``origin``) by ``offset``."""
     tangent = markers[1] - markers[0]
     side = np.cross(tangent, markers[0] - origin)
     return markers[0] + offset * side / np.linalg.norm(side)

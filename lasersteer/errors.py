@@ -1,0 +1,41 @@
+"""One exception family for the project's own errors (python-control's ``exception.py``
+pattern): each domain error subclasses ``LasersteerError`` beside the builtin it has always
+been, so ``except ValueError`` keeps working and the command line catches the family in one
+clause.
+
+A ``LasersteerError`` is something the user can fix (a scenario value, a missing compiler, an
+unreachable controller): the CLI prints it as one line ``lasersteer: error: ...`` and exits
+1. Anything else that escapes, a ``KeyError`` or ``ValueError`` of our own code included, is
+a bug and shows as a traceback.
+
+The family, by floor (see ``docs/architecture.md``):
+
+========================================  ===============  ==================================
+class                                     builtin          raised for
+========================================  ===============  ==================================
+``fmu.spec.SpecError``                    ``ValueError``   a bad ``models/*/variables.toml``
+``fmu.build.BuildError``                  ``RuntimeError`` no compiler, a compile error
+``fmu.loading.FmuCallError``              ``RuntimeError`` an FMI call that did not return OK
+``fmu.loading.FmuDiscard``                (FmuCallError)   fmi2Discard (handled by the master)
+``controllers.vision.images.VisionError`` ``ValueError``   an image or path the vision cannot use
+``hardware_bridge.errors.BridgeError``    ``RuntimeError`` the E-727 refused, failed, went silent
+``hardware_bridge.errors.AddressError``   ``ValueError``   a controller address that does not parse
+``cosim.run.scenario.ScenarioError``      ``ValueError``   a scenario file, override or scene
+``cosim.batch.study.StudyError``          (ScenarioError)  a study file
+``cosim.interop.export.ExportError``      ``ValueError``   an export that cannot be written
+``cosim.interop.ssp_import.SspError``     ``ValueError``   an SSP archive that cannot be read
+========================================  ===============  ==================================
+
+Not in the family: ``hardware_bridge.virtual_e727.GCSCommandError``, the virtual E-727's
+internal signal that a command failed with a GCS code; it never leaves the device (the session
+turns it into the code that ``ERR?`` reads), so one that escapes is a bug of the emulator.
+"""
+
+from __future__ import annotations
+
+__all__ = ["LasersteerError"]
+
+
+class LasersteerError(Exception):
+    """The base of the project's own errors: what went wrong, where, what was expected and
+    what was found, in one message that the user can act on."""
