@@ -110,8 +110,10 @@ def test_noise_sweep_reads_percent_of_the_motion_per_frame() -> None:
     assert scenario["cameras"]["noise_type"] == "uniform"
 
 
-def test_an_empty_file_is_all_defaults(tmp_path: Path) -> None:
-    scenario = load_scenario(write(tmp_path, ""))
+def test_an_empty_scenario_table_is_all_defaults(tmp_path: Path) -> None:
+    # issue 11: an empty file is refused (test_an_empty_file_is_refused); [scenario] alone is
+    # the way to ask for every default
+    scenario = load_scenario(write(tmp_path, "[scenario]\n"))
     assert scenario.name == "case"  # no [scenario] name: the file name
     for section, fields in SCHEMA.items():
         for key, spec in fields.items():
@@ -368,3 +370,172 @@ def test_bad_overrides_name_the_field(overrides: dict, message: str) -> None:
 def test_an_override_can_add_a_sweep() -> None:
     scenario = load_scenario("paper-static-helix", {"sweep.controller.speed": [0.015, 0.03]})
     assert [case["controller"]["speed"] for _, case in scenario.cases()] == [0.015, 0.03]
+
+
+# ---------------------------------------------------------------- list entries (issue 11)
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ('[cameras]\nleft_position = [1, "a", 3]\n',
+     "scenario cameras.left_position[1] must be a number, got 'a'"),
+    ("[cameras]\nlook_at = [0.0, nan, 0.1]\n",
+     "scenario cameras.look_at[1] must be finite, got nan"),
+    ("[cameras]\nlook_at = [inf, 0.0, 0.1]\n",
+     "scenario cameras.look_at[0] must be finite, got inf"),
+    ("[cameras]\ndistortion = [0.0, 0.0, true, 0.0, 0.0]\n",
+     "scenario cameras.distortion[2] must be a number, got True"),
+    ("[cameras]\ndistortion = [0.0, -inf, 0.0, 0.0, 0.0]\n",
+     "scenario cameras.distortion[1] must be finite, got -inf"),
+    ("[cameras]\nright_rotation = [0.0, [0.1], 0.0]\n",
+     "scenario cameras.right_rotation[1] must be a number, got [0.1]"),
+    ("[calibration]\nleft_translation = [nan, 0.035, -0.02]\n",
+     "scenario calibration.left_translation[0] must be finite, got nan"),
+    ('[calibration]\nright_rotation = [0.0, 0.0, "x"]\n',
+     "scenario calibration.right_rotation[2] must be a number, got 'x'"),
+    ("[calibration]\nmirror_jacobian_inverse = [[0.7, 0.0], [0.0, nan]]\n",
+     "scenario calibration.mirror_jacobian_inverse[1][1] must be finite, got nan"),
+    ('[calibration]\nmirror_jacobian_inverse = [[0.7, "0"], [0.0, 0.5]]\n',
+     "scenario calibration.mirror_jacobian_inverse[0][1] must be a number, got '0'"),
+    ("[calibration]\nmirror_jacobian_inverse = [0.7, 0.5]\n",
+     "scenario calibration.mirror_jacobian_inverse must be a 2x2 list"),
+    ('[path]\nstart = [-0.7, "0"]\n', "scenario path.start[1] must be a number, got '0'"),
+    ("[hardware]\naxes = [1, 2]\n", "scenario hardware.axes[0] must be a string, got 1"),
+    ('[hardware]\naxes = ["A", "B C"]\n',
+     "scenario hardware.axes[1] must be an axis name without spaces, got 'B C'"),
+    ('[hardware]\naxes = ["1", "1"]\n',
+     "scenario hardware.axes must name two distinct axes, got ['1', '1']"),
+])
+def test_list_entries_are_checked_by_index(tmp_path: Path, text: str, message: str) -> None:
+    assert refused(tmp_path, text) == f"case.toml: {message}"
+
+
+@pytest.mark.parametrize(("points", "message"), [
+    ("[[0.0, 0.0], [0.1, nan], [0.2, 0.2]]", "scenario path.points[1][1] must be finite, got nan"),
+    ('[[0.0, 0.0], [0.1, "y"]]', "scenario path.points[1][1] must be a number, got 'y'"),
+    ("[[0.0, 0.0], [0.1], [0.2, 0.2]]",
+     "scenario path.points[1] must be an [x, y] pair, got [0.1]"),
+    ("[[0.0, 0.0], 0.5]", "scenario path.points[1] must be an [x, y] pair, got 0.5"),
+    ("[[0.0, 0.0], [0.1, 0.2, 0.3]]",
+     "scenario path.points[1] must be an [x, y] pair, got [0.1, 0.2, 0.3]"),
+    ("[[0.0, 0.0], [0.2, 0.2], [0.9, 0.9]]",
+     "scenario path.points[2] must lie within the target footprint (|[x, y]| <= 1), got "
+     "[0.9, 0.9] (1.27 from its centre)"),
+    ("[[0.0, 0.0], [-1.5, 0.0]]",
+     "scenario path.points[1] must lie within the target footprint (|[x, y]| <= 1), got "
+     "[-1.5, 0.0] (1.5 from its centre)"),
+    ("[[0.1, 0.0], [0.1, 0.0]]",
+     "scenario path.points needs at least 2 distinct [x, y] points for kind = 'points', got 2 "
+     "times [0.1, 0.0]"),
+])
+def test_path_points_are_pairs_within_the_footprint(tmp_path: Path, points: str,
+                                                    message: str) -> None:
+    assert refused(tmp_path, f'[path]\nkind = "points"\npoints = {points}\n') == (
+        f"case.toml: {message}")
+
+
+def test_good_path_points_load_as_numbers(tmp_path: Path) -> None:
+    scenario = load_scenario(write(tmp_path, '[path]\nkind = "points"\n'
+                                             "points = [[0, 0], [0.5, 0.25], [-0.2, 0.6]]\n"))
+    assert scenario["path"]["points"] == [[0.0, 0.0], [0.5, 0.25], [-0.2, 0.6]]
+    assert all(isinstance(x, float) for row in scenario["path"]["points"] for x in row)
+    rho, _ = path_surface_coordinates(scenario["path"])
+    assert len(rho) == 64
+
+
+def test_list_entries_in_a_sweep_and_an_override_are_named(tmp_path: Path) -> None:
+    message = refused(tmp_path, '[sweep]\n"cameras.look_at" = [[0, 0, 0.1], [0, "z", 0.1]]\n')
+    assert message == "case.toml: scenario sweep.cameras.look_at[1][1] must be a number, got 'z'"
+    with pytest.raises(ScenarioError, match=re.escape(
+            "scenario cameras.distortion[4] must be finite, got nan")):
+        load_scenario("paper-static-helix", dict([parse_override(
+            "cameras.distortion=[0, 0, 0, 0, nan]")]))
+
+
+# ---------------------------------------------------------------- relations (issue 11)
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ("[calibration]\nmirror_jacobian_inverse = [[1.0, 1.0], [1.0, 1.0]]\n",
+     "scenario calibration.mirror_jacobian_inverse must be invertible (D^-1 maps the beam's "
+     "rotation to the mirror's tilts), got [[1.0, 1.0], [1.0, 1.0]] (determinant 0)"),
+    ("[calibration]\nmirror_jacobian_inverse = [[0.0, 0.0], [0.0, 0.0]]\n",
+     "scenario calibration.mirror_jacobian_inverse must be invertible (D^-1 maps the beam's "
+     "rotation to the mirror's tilts), got [[0.0, 0.0], [0.0, 0.0]] (determinant 0)"),
+    ("[cameras]\nleft_position = [0.04, 0.035, -0.02]\n",
+     "scenario cameras.right_position must be at least 1 mm from cameras.left_position (two "
+     "cameras at one place see no depth), got [0.04, 0.035, -0.02], 0 mm away"),
+    ("[calibration]\nleft_translation = [0.04, 0.035, -0.0202]\n",
+     "scenario calibration.right_translation must be at least 1 mm from "
+     "calibration.left_translation (two cameras at one place see no depth), got "
+     "[0.04, 0.035, -0.02], 0.2 mm away"),
+    ("[cameras]\nlook_at = [-0.04, 0.035, -0.02]\n",
+     "scenario cameras.look_at must be at least 1 mm from cameras.left_position (the left "
+     "camera aims at it), got [-0.04, 0.035, -0.02] and [-0.04, 0.035, -0.02]"),
+    ("[cameras]\nright_position = [0.0, 0.5, 0.1]\nlook_at = [0.0, 0.0, 0.1]\n",
+     "scenario cameras.right_position: the right camera would look along the world y axis at "
+     "cameras.look_at, which leaves its image's up direction (world -y) undefined; move it or "
+     "give cameras.right_rotation"),
+    ("[scenario]\nduration = 600.0\nstep_size = 1e-6\n",
+     "scenario scenario.duration / scenario.step_size = 600 s / 1e-06 s = 6e+08 master steps, "
+     "whose record (15 values of 8 bytes a step) needs 72 GB, above the 2 GB bound; shorten "
+     "scenario.duration or lengthen scenario.step_size"),
+])
+def test_a_scene_that_cannot_be_run_is_refused_naming_the_field(tmp_path: Path, text: str,
+                                                                message: str) -> None:
+    assert refused(tmp_path, text) == f"case.toml: {message}"
+
+
+def test_explicit_camera_rotations_need_no_aim_and_truth_needs_no_translations(
+        tmp_path: Path) -> None:
+    load_scenario(write(tmp_path, "[cameras]\nleft_position = [0.0, 0.5, 0.1]\n"
+                                  "look_at = [0.0, 0.0, 0.1]\nleft_rotation = [1.5708, 0, 0]\n"))
+    load_scenario(write(tmp_path, '[calibration]\nsource = "truth"\n'
+                                  "left_translation = [0.04, 0.035, -0.02]\n"))
+
+
+def test_the_record_bound_is_what_the_closed_loop_records(fmu_paths: dict) -> None:
+    """RECORD_COLUMNS is the closed loop's column count, and the bound is a size, not steps:
+    a long run at a coarse step passes, the same at a step 100 times finer does not."""
+    from cosim.run.closed_loop import run_closed_loop
+    from cosim.run.scenario import MAX_RECORD_BYTES, RECORD_COLUMNS, record_bytes
+
+    scenario = load_scenario("paper-static-helix", {"scenario.duration": 0.04})
+    assert len(run_closed_loop(scenario, fmu_paths).series) == RECORD_COLUMNS
+    fine = {"scenario.duration": 600.0, "scenario.step_size": 1e-5}
+    assert record_bytes({"duration": 600.0, "step_size": 1e-3}) < MAX_RECORD_BYTES
+    load_scenario("paper-static-helix", {**fine, "scenario.step_size": 1e-3})
+    with pytest.raises(ScenarioError, match="above the 2 GB bound"):
+        load_scenario("paper-static-helix", fine)
+
+
+# ---------------------------------------------------------------- files (issue 11)
+
+
+def test_an_empty_file_is_refused(tmp_path: Path) -> None:
+    for text in ("", "# only a comment\n\n"):
+        path = write(tmp_path, text)
+        with pytest.raises(ScenarioError) as error:
+            load_scenario(path)
+        assert str(error.value) == (
+            f"scenario file {path} has no section: a scenario needs at least one of "
+            f"{sorted(SCHEMA)} (an empty [scenario] table runs every default)")
+
+
+def test_a_file_that_is_not_utf8_names_the_file_the_byte_and_the_line(tmp_path: Path) -> None:
+    path = tmp_path / "latin1.toml"
+    path.write_bytes('[scenario]\ndescription = "caf\xe9"\n'.encode("latin-1"))
+    with pytest.raises(ScenarioError) as error:
+        load_scenario(path)
+    assert str(error.value) == (
+        f"scenario file {path} is not UTF-8 text: byte 0xe9 at position 29 (line 2, column 19: "
+        "'description = \"caf\ufffd\"'); save it as UTF-8")
+
+
+def test_a_study_file_that_is_not_utf8_names_it(tmp_path: Path) -> None:
+    from cosim.batch.study import StudyError, load_study
+
+    path = tmp_path / "s.toml"
+    path.write_bytes(b"[study]\nscenario = \"paper-static-helix\"\n\xff\n")
+    with pytest.raises(StudyError, match=re.escape(
+            f"study file {path} is not UTF-8 text: byte 0xff at position 40 (line 3, column 1")):
+        load_study(path)

@@ -4,6 +4,7 @@ correspondences, path transfer against the projected 3D path, path files, bad in
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -270,6 +271,25 @@ def test_path_file_errors(tmp_path: Path) -> None:
         load_path(tmp_path / "q.csv", (480, 640))
     with pytest.raises(VisionError, match="the mask has no dark pixels"):
         path_from_mask(np.full((20, 20), 255, np.uint8))
+
+
+@pytest.mark.parametrize(("name", "content", "message"), [
+    ("p.csv", b"u,v\n1,2\n\xff,3\n", "p.csv is not UTF-8 text: 'utf-8' codec can't decode "
+                                     "byte 0xff in position 8"),
+    ("p.svg", b'<svg><polyline points="1 2 3"/></svg>',
+     "p.svg: <polyline> points must be x, y pairs, got 3 numbers"),
+    ("p.svg", b'<svg><polyline points="1 2', "p.svg is not SVG (XML): "),
+    ("p.svg", b'<svg><path d="M 1 L 2 3"/></svg>',
+     "SVG path command 'M' needs 2 numbers, got '1 L'"),
+    ("p.svg", b'<svg><path d="M 1 2 C 3 4"/></svg>',
+     "SVG path command 'C' needs 6 numbers, got '3 4'"),
+])
+def test_unreadable_path_files_are_vision_errors(tmp_path: Path, name: str, content: bytes,
+                                                 message: str) -> None:
+    # issue 11: these were UnicodeDecodeError, ValueError and ParseError (tracebacks)
+    (tmp_path / name).write_bytes(content)
+    with pytest.raises(VisionError, match=re.escape(message)):
+        load_path(tmp_path / name)
 
 
 def test_operator_curve_is_evenly_spaced_and_keeps_the_ends() -> None:
