@@ -37,7 +37,8 @@ def _build_fmus(args: argparse.Namespace) -> int:
 
 
 def _plant_sweep(args: argparse.Namespace) -> int:
-    from cosim.run.plant_sweep import PlantSweep, run_plant_sweep
+    from cosim.files.plant_sweep import run_plant_sweep
+    from cosim.run.plant_sweep import PlantSweep
 
     summary = run_plant_sweep(args.out, PlantSweep(duration=args.duration), fmu_dir=args.fmu_dir)
     print(f"plant sweep: {args.duration:g} s, results in {args.out}")

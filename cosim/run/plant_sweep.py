@@ -11,7 +11,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from cosim.files.results import environment_info, write_csv, write_json
 from cosim.run.master import CoSimulation
 from cosim.run.plant import (
     PLANT_ORDER,
@@ -24,7 +23,7 @@ from cosim.run.plant import (
 )
 from fmu.build import build_fmus
 
-__all__ = ["PlantSweep", "run_plant_sweep"]
+__all__ = ["PlantSweep", "PlantSweepRun", "simulate_plant_sweep"]
 
 
 @dataclass(frozen=True)
@@ -144,23 +143,22 @@ def _metrics(sweep: PlantSweep, series: dict, extra: dict) -> dict:
     return metrics
 
 
-def run_plant_sweep(out_dir: Path, sweep: PlantSweep | None = None,
-                    fmu_dir: Path | None = None) -> dict:
-    """Build the FMUs, run the sweep, write ``out_dir`` and return the summary.
+@dataclass
+class PlantSweepRun:
+    """What a plant sweep measured: ``summary`` (settings, parameters, metrics), ``series``
+    (every master step) and ``markers_px`` (each camera's markers at t = 0, (N, 2) px)."""
 
-    ``out_dir`` receives ``timeseries.csv``, ``summary.json`` (scenario, metrics, versions)
-    and ``plant_sweep.png``.
-    """
-    from cosim.files.plots import plant_sweep_plot
+    summary: dict
+    series: dict[str, np.ndarray]
+    markers_px: dict[str, np.ndarray]
 
+
+def simulate_plant_sweep(sweep: PlantSweep | None = None,
+                         fmu_dir: Path | None = None) -> PlantSweepRun:
+    """Build the FMUs and run the sweep (nothing is written: ``cosim.files.plant_sweep``)."""
     sweep = sweep or PlantSweep()
     fmu_paths = build_fmus(fmu_dir)
     series, extra = _simulate(sweep, fmu_paths)
     summary = {"scenario": "plant-sweep", "settings": asdict(sweep),
-               "parameters": extra["params"], "metrics": _metrics(sweep, series, extra),
-               "environment": environment_info()}
-    out_dir = Path(out_dir)
-    write_csv(out_dir / "timeseries.csv", series)
-    write_json(out_dir / "summary.json", summary)
-    plant_sweep_plot(series, extra["markers_px"], out_dir / "plant_sweep.png")
-    return summary
+               "parameters": extra["params"], "metrics": _metrics(sweep, series, extra)}
+    return PlantSweepRun(summary, series, extra["markers_px"])
