@@ -23,16 +23,22 @@ from scipy.optimize import least_squares
 
 from fmu.loading import FmuBlock
 from hardware_bridge.address import Address, parse_address
-from hardware_bridge.errors import BridgeError, DeviceError
+from hardware_bridge.errors import DeviceError
+from lasersteer.errors import LasersteerError
 
 if TYPE_CHECKING:
     from hardware_bridge.session import DeviceSession
 
-__all__ = ["FittedModel", "FrequencyResponse", "compare", "fit_second_order", "measure_device",
-           "measure_fmu", "measure_on_controller", "write_frequency_response",
+__all__ = ["FittedModel", "FreqrespError", "FrequencyResponse", "compare", "fit_second_order",
+           "measure_device", "measure_fmu", "measure_on_controller", "write_frequency_response",
            "model_transfer_function", "sine_response", "visual_loop_margins"]
 
 DEFAULT_FREQUENCIES = tuple(float(f) for f in np.geomspace(20.0, 3000.0, 16))
+
+
+class FreqrespError(LasersteerError, ValueError):
+    """A frequency-response sweep that cannot be run as asked (e.g. it would leave the
+    travel)."""
 
 
 @dataclass(frozen=True)
@@ -239,9 +245,10 @@ def measure_device(session: DeviceSession, axis: str, frequencies: tuple[float, 
 
     Raises
     ------
+    FreqrespError
+        The sweep would leave the travel.
     BridgeError
-        The sweep would leave the travel; the controller failed or went silent
-        (``LinkLost``, ``DeviceError``).
+        The controller failed or went silent (``LinkLost``, ``DeviceError``).
     """
     device = session.device
     servo = float(session.call("SPA?", device.qSPA, axis, SERVO_UPDATE_TIME)[axis][
@@ -267,9 +274,9 @@ def _check_sweep_travel(session: DeviceSession, axis: str, centre: float,
                         amplitude: float) -> None:
     low, high = session.travel()[axis]
     if not (amplitude > 0 and low <= centre - amplitude / 2 and centre + amplitude / 2 <= high):
-        raise BridgeError(f"freqresp amplitude {amplitude:g} (peak to peak, device units) around "
-                         f"axis {axis} at {centre:g} must stay inside its travel "
-                         f"[{low:g}, {high:g}]")
+        raise FreqrespError(f"freqresp amplitude {amplitude:g} (peak to peak, device units) "
+                            f"around axis {axis} at {centre:g} must stay inside its travel "
+                            f"[{low:g}, {high:g}]")
 
 
 def _record_sine(session: DeviceSession, axis: str, points: int, n: int, centre: float,

@@ -8,23 +8,22 @@ unreachable controller): the CLI prints it as one line ``lasersteer: error: ...`
 1. Anything else that escapes, a ``KeyError`` or ``ValueError`` of our own code included, is
 a bug and shows as a traceback.
 
-The family, by floor (see ``docs/architecture.md``):
+The family, by floor (see ``docs/architecture.md``), with the builtin each also is:
 
-========================================  ===============  ==================================
-class                                     builtin          raised for
-========================================  ===============  ==================================
-``fmu.spec.SpecError``                    ``ValueError``   a bad ``models/*/variables.toml``
-``fmu.build.BuildError``                  ``RuntimeError`` no compiler, a compile error
-``fmu.loading.FmuCallError``              ``RuntimeError`` an FMI call that did not return OK
-``fmu.loading.FmuDiscard``                (FmuCallError)   fmi2Discard (handled by the master)
-``controllers.vision.images.VisionError`` ``ValueError``   an image or path the vision cannot use
-``hardware_bridge.errors.BridgeError``    ``RuntimeError`` the E-727 refused, failed, went silent
-``hardware_bridge.errors.AddressError``   ``ValueError``   a controller address that does not parse
-``cosim.run.scenario.ScenarioError``      ``ValueError``   a scenario file, override or scene
-``cosim.batch.study.StudyError``          (ScenarioError)  a study file
-``cosim.interop.export.ExportError``      ``ValueError``   an export that cannot be written
-``cosim.interop.ssp_import.SspError``     ``ValueError``   an SSP archive that cannot be read
-========================================  ===============  ==================================
+- ``fmu.spec.SpecError`` (ValueError): a bad ``models/*/variables.toml``
+- ``fmu.build.BuildError`` (RuntimeError): no compiler, a compile error
+- ``fmu.loading.FmuCallError`` (RuntimeError): an FMI call that returned fmi2Error or fatal;
+  ``FmuDiscard``, its subclass, fmi2Discard (handled by the master)
+- ``controllers.vision.images.VisionError`` (ValueError): an image or path file the vision
+  cannot use
+- ``hardware_bridge.errors.BridgeError`` (RuntimeError) and its ``DeviceError``, ``LinkLost``,
+  ``LoopStalled``: the E-727 refused, failed or went silent
+- ``hardware_bridge.errors.AddressError`` (ValueError): a controller address that does not parse
+- ``hardware_bridge.freqresp.FreqrespError`` (ValueError): a sweep that would leave the travel
+- ``cosim.run.scenario.ScenarioError`` (ValueError): a scenario file, override or scene;
+  ``cosim.batch.study.StudyError``, its subclass, a study file
+- ``cosim.interop.export.ExportError`` (ValueError): an export that cannot be written
+- ``cosim.interop.ssp_import.SspError`` (ValueError): an SSP archive that cannot be run
 
 Not in the family: ``hardware_bridge.virtual_e727.GCSCommandError``, the virtual E-727's
 internal signal that a command failed with a GCS code; it never leaves the device (the session

@@ -21,13 +21,15 @@ from fmu.build import BuildError
 from fmu.loading import FmuCallError, FmuDiscard
 from fmu.spec import SpecError
 from hardware_bridge.errors import AddressError, BridgeError, DeviceError, LinkLost, LoopStalled
+from hardware_bridge.freqresp import FreqrespError
 from hardware_bridge.virtual_e727 import GCSCommandError
 from lasersteer import LasersteerError
 
 FAMILY = [  # each domain error, and the builtin it has always been
     (ScenarioError, ValueError), (StudyError, ValueError), (SspError, ValueError),
     (ExportError, ValueError), (VisionError, ValueError), (AddressError, ValueError),
-    (SpecError, ValueError), (BuildError, RuntimeError), (FmuCallError, RuntimeError),
+    (SpecError, ValueError), (FreqrespError, ValueError), (BuildError, RuntimeError),
+    (FmuCallError, RuntimeError),
     (FmuDiscard, RuntimeError), (BridgeError, RuntimeError), (DeviceError, RuntimeError),
     (LinkLost, RuntimeError), (LoopStalled, RuntimeError),
 ]
