@@ -21,7 +21,7 @@ from pathlib import Path
 
 from lasersteer.errors import LasersteerError
 
-__all__ = ["main", "os_error_message"]
+__all__ = ["main"]
 
 EXIT_OK, EXIT_ERROR = 0, 1
 EXIT_INTERRUPTED = 130  # Ctrl-C, as a shell reports SIGINT
@@ -560,7 +560,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except LasersteerError as error:
         return _failed(str(error))
     except OSError as error:
-        return _failed(os_error_message(error))
+        return _failed(_os_error_message(error))
     except MemoryError as error:
         return _failed(f"out of memory{f': {error}' if str(error) else ''}")
     except KeyboardInterrupt:  # outside a run's loop (which saves its results itself)
@@ -573,7 +573,7 @@ def _failed(message: str) -> int:
     return EXIT_ERROR
 
 
-def os_error_message(error: OSError) -> str:
+def _os_error_message(error: OSError) -> str:
     """An OS-level error as the user reads it: ``results/x/summary.json: Permission denied``
     (the file or files, then the system's reason), or the error's own text."""
     if not error.strerror:
