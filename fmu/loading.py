@@ -39,6 +39,8 @@ from fmpy.fmi2 import (
     fmi2ValueReference,
 )
 
+from lasersteer.errors import LasersteerError
+
 __all__ = ["CallLogger", "FmuBlock", "FmuCallError", "FmuDiscard", "LoadedFmu", "LogMessage",
            "loaded_fmu"]
 
@@ -99,7 +101,7 @@ class LogMessage:
     message: str
 
 
-class FmuCallError(RuntimeError):
+class FmuCallError(LasersteerError, RuntimeError):
     """An FMI call returned fmi2Error or fmi2Fatal; carries the FMU's own explanation."""
 
     def __init__(self, instance_name: str, function: str, status: str,
