@@ -16,7 +16,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from cosim.batch.study import TABLE, load_study, run_study
+from cosim.batch.definition import load_study
+from cosim.batch.records import TABLE
+from cosim.batch.study import run_study
 from fmu.build import build_fmus
 
 STUDY = """\

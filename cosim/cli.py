@@ -68,7 +68,7 @@ def _list(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from cosim.batch.runner import format_metrics, run_scenario
+    from cosim.batch.runner import run_scenario
     from cosim.run.scenario import load_scenario, parse_override
 
     overrides = dict(parse_override(text) for text in args.set)
@@ -78,18 +78,35 @@ def _run(args: argparse.Namespace) -> int:
         overrides["hardware.address"] = args.address
     scenario = load_scenario(args.scenario, overrides)
     out = args.out or Path("results") / scenario.name
-    summary = run_scenario(scenario, out, fmu_dir=args.fmu_dir, workers=args.workers,
-                           progress=not args.quiet)
+    summary = run_scenario(scenario, out, workers=args.workers, cluster=args.cluster,
+                           fmu_dir=args.fmu_dir, progress=not args.quiet, restart=args.restart)
+    if scenario["sweep"]:
+        return _print_batch(summary, out, list(scenario["sweep"]))
+    from cosim.batch.digest import format_metrics
+
     print(format_metrics(summary))
     _print_loop_timing(summary)
     print(f"results in {out}")
     if summary.get("status") in ENDED_EARLY:  # HIL (gcs-hardening): the one-line reason
         print(f"lasersteer: {summary['status']}: {summary.get('message', '')}", file=sys.stderr)
         return EXIT_INTERRUPTED if summary["status"] == "interrupted" else EXIT_ERROR
-    errors = [c["folder"] for c in summary.get("cases", []) if c["status"] == "error"]
+    return EXIT_OK
+
+
+def _print_batch(summary: dict, out: Path, keys: list[str] | None) -> int:
+    """A study's (or sweep's) digest, its cases one per line for a grid without draws
+    (``keys``), and exit code 1, said on stderr, if any case raised."""
+    from cosim.batch.case_log import read_cases
+    from cosim.batch.digest import format_cases, format_errors, format_study
+
+    records = read_cases(out)
+    print(format_study(summary))
+    if keys is not None and records:
+        print(format_cases(summary["study"], records, keys))
+    print(f"results in {out}")
+    errors = format_errors(records)
     if errors:
-        print(f"lasersteer: error: {len(errors)} of {len(summary['cases'])} cases raised: "
-              f"{', '.join(errors)} (see their summary.json)", file=sys.stderr)
+        print(f"lasersteer: error: {errors}", file=sys.stderr)
         return EXIT_ERROR
     return EXIT_OK
 
@@ -104,6 +121,20 @@ def _print_loop_timing(summary: dict) -> None:
     warning = loop_timing_warning(summary["loop_timing"])
     if warning:
         print(f"lasersteer: {warning}", file=sys.stderr)
+
+
+def _add_executor(parser: argparse.ArgumentParser, what: str, resumable: bool = True) -> None:
+    """The one executor option of ``run``, ``study`` and ``report``: ``--workers`` and
+    ``--cluster`` (and, where a rerun resumes, ``--restart``)."""
+    parser.add_argument("--workers", type=_positive_int, default=None,
+                        help=f"local worker processes for {what} (default: the number of CPUs; "
+                             f"1 runs them in this process)")
+    parser.add_argument("--cluster", default=None, metavar="tcp://HOST:PORT",
+                        help=f"run {what} on this Dask distributed scheduler instead")
+    if resumable:
+        parser.add_argument("--restart", action="store_true",
+                            help="run every case again, even those an earlier run into the "
+                                 "same folder finished (default: resume, skipping them)")
 
 
 def _positive_int(text: str) -> int:
@@ -124,10 +155,13 @@ examples:
   lasersteer run paper-static-helix --set sweep.controller.alpha1='[0.2, 0.4]' \\
       --set sweep.controller.alpha2='[0.1, 0.3]' --workers 4
 
-A sweep (a [sweep] table, or --set sweep.<section.key>=[...]) writes one folder per case plus
-table.csv, summary.json and heatmap.png (two swept keys) or sweep.png (one). Exit code 1 if the
-scenario is invalid, the FMUs do not build or load, a single run raises, or any sweep case
-raised (the other cases still run and are written).
+A sweep (a [sweep] table, or --set sweep.<section.key>=[...]) is a grid over the scenario and
+runs as a study (see 'lasersteer study --help'): one folder per case (controller.speed-0.015),
+cases.jsonl, cases.csv, summary.json and plots (heatmap.png for two swept keys, sweep.png for
+one); rerun the same command to resume it (--restart: run every case again). Exit code 1 if the
+scenario is invalid, a swept plant value does not fit the FMUs (nothing runs), the FMUs do not
+build or load, a single run raises, any sweep case raised (the other cases still run and are
+written), or another run is writing the same --out folder.
 
 Hardware in the loop (--mirror emulator|hardware): the run prints its loop timing and writes
 loop_timing.png; a lost link, a controller error or the watchdog ends it with its status
@@ -148,8 +182,7 @@ def _add_run(commands: argparse._SubParsersAction) -> None:
                      help="results folder (default: results/<scenario name>)")
     run.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                      help="override a scenario value (a TOML value); repeatable")
-    run.add_argument("--workers", type=_positive_int, default=None,
-                     help="worker processes for a sweep (default: the number of CPUs)")
+    _add_executor(run, "a sweep's cases")
     run.add_argument("--fmu-dir", type=Path, default=None,
                      help="where to build the FMUs (default: build/fmu)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -164,8 +197,9 @@ def _add_run(commands: argparse._SubParsersAction) -> None:
 def _report(args: argparse.Namespace) -> int:
     from cosim.files.report import generate_report
 
-    path = generate_report(args.out, args.results, workers=args.workers, fmu_dir=args.fmu_dir,
-                           sections=args.sections or None, families=args.families or None)
+    path = generate_report(args.out, args.results, workers=args.workers, cluster=args.cluster,
+                           fmu_dir=args.fmu_dir, sections=args.sections or None,
+                           families=args.families or None)
     print(f"wrote {path}")
     return EXIT_OK
 
@@ -181,8 +215,7 @@ def _add_report(commands: argparse._SubParsersAction) -> None:
                         help="the report (default: docs/results.md)")
     report.add_argument("--results", type=Path, default=Path("results/report"),
                         help="where the runs are written (default: results/report)")
-    report.add_argument("--workers", type=_positive_int, default=None,
-                        help="worker processes for sweeps (default: the number of CPUs)")
+    _add_executor(report, "the report's sweeps", resumable=False)
     report.add_argument("--fmu-dir", type=Path, default=None,
                         help="where to build the FMUs (default: build/fmu)")
     report.add_argument("--sections", nargs="+", default=None, metavar="SECTION",
@@ -239,13 +272,10 @@ def _add_export(commands: argparse._SubParsersAction) -> None:
 
 
 def _freqresp(args: argparse.Namespace) -> int:
+    from cosim.files.freqresp_files import write_frequency_response
     from cosim.run.scenario import parse_override
     from fmu.build import build_fmu
-    from hardware_bridge.freqresp import (
-        measure_fmu,
-        model_transfer_function,
-        write_frequency_response,
-    )
+    from hardware_bridge.freqresp import measure_fmu, model_transfer_function
 
     fmu = build_fmu("MirrorS334", args.fmu_dir)
     params = dict(parse_override(text) for text in args.set)
@@ -411,13 +441,13 @@ def _add_transfer_path(commands: argparse._SubParsersAction) -> None:
 
 
 def _study(args: argparse.Namespace) -> int:
-    from cosim.batch.study import format_study, load_study, run_study
+    from cosim.batch.definition import load_study
+    from cosim.batch.study import run_study
 
-    summary = run_study(load_study(args.study), args.out, workers=args.workers,
-                        cluster=args.cluster, fmu_dir=args.fmu_dir, progress=not args.quiet)
-    print(format_study(summary))
-    print(f"results in {args.out}")
-    return EXIT_OK
+    study = load_study(args.study)
+    summary = run_study(study, args.out, workers=args.workers, cluster=args.cluster,
+                        fmu_dir=args.fmu_dir, progress=not args.quiet, restart=args.restart)
+    return _print_batch(summary, args.out, None if study.random else list(study.grid))
 
 
 STUDY_EPILOG = """\
@@ -429,9 +459,11 @@ examples:
 
 Writes DIR/cases.jsonl (streamed, one line per finished case), DIR/cases.csv (one row per
 case: its sampled parameters and metrics), DIR/summary.json and plots. Run the same command
-again to resume an interrupted study: the cases already in DIR are kept and not rerun. A case
-that raises is recorded with status "error" and the study goes on. Exit code 1 if the study
-file is invalid or DIR holds a different study. See docs/studies.md.
+again to resume an interrupted study: the cases already in DIR are kept and not rerun
+(--restart: run them all again). A case that raises is recorded with status "error" and the
+study goes on. Exit code 1 if the study file is invalid, a plant value does not fit the FMUs
+(nothing runs), DIR holds a different study or another run is writing it, or any case raised
+(the message says how many, and whether every case did). See docs/studies.md.
 """
 
 
@@ -443,10 +475,7 @@ def _add_study(commands: argparse._SubParsersAction) -> None:
         epilog=STUDY_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     study.add_argument("study", help="a study TOML file (studies/*.toml) or a shipped name")
     study.add_argument("--out", type=Path, required=True, help="results folder DIR")
-    study.add_argument("--workers", type=_positive_int, default=None,
-                       help="local worker processes (default: the number of CPUs)")
-    study.add_argument("--cluster", default=None, metavar="tcp://HOST:PORT",
-                       help="run on this Dask distributed scheduler instead")
+    _add_executor(study, "the cases")
     study.add_argument("--fmu-dir", type=Path, default=None,
                        help="where to build the FMUs (default: build/fmu)")
     study.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -29,8 +29,9 @@ if TYPE_CHECKING:
     from hardware_bridge.session import DeviceSession
 
 __all__ = ["FittedModel", "FrequencyResponse", "compare", "fit_second_order", "measure_device",
-           "measure_fmu", "measure_on_controller", "write_frequency_response",
-           "model_transfer_function", "sine_response", "visual_loop_margins"]
+           "frequency_summary", "measure_fmu", "measure_on_controller",
+           "model_transfer_function", "response_errors", "sine_response",
+           "visual_loop_margins"]
 
 DEFAULT_FREQUENCIES = tuple(float(f) for f in np.geomspace(20.0, 3000.0, 16))
 
@@ -156,17 +157,24 @@ def measured_bandwidth_hz(measured: FrequencyResponse) -> float:
     return float(np.exp(f0 + (-3.0103 - g0) * (f1 - f0) / (g1 - g0)))
 
 
+def response_errors(measured: FrequencyResponse, model: FittedModel) -> dict[str, np.ndarray]:
+    """Per measured frequency: ``gain_error_db`` (dB) and ``phase_error_deg`` (deg) of the
+    measurement against ``model``."""
+    ratio = measured.response / model.evaluate(measured.frequencies)
+    return {"gain_error_db": 20 * np.log10(np.abs(ratio)),
+            "phase_error_deg": np.degrees(np.angle(ratio))}
+
+
 def compare(measured: FrequencyResponse, model: FittedModel) -> dict:
     """Per-frequency gain (dB) and phase (deg) errors of the measurement against a model, the
     bandwidths and the resonance."""
-    expected = model.evaluate(measured.frequencies)
-    ratio = measured.response / expected
+    errors = response_errors(measured, model)
     fitted = fit_second_order(measured, model)
     peak = int(np.argmax(np.abs(measured.response)))
     return {
         "frequency_hz": measured.frequencies.tolist(),
-        "gain_error_db": (20 * np.log10(np.abs(ratio))).tolist(),
-        "phase_error_deg": np.degrees(np.angle(ratio)).tolist(),
+        "gain_error_db": errors["gain_error_db"].tolist(),
+        "phase_error_deg": errors["phase_error_deg"].tolist(),
         "bandwidth_hz": measured_bandwidth_hz(measured),
         "fitted_bandwidth_hz": bandwidth_hz(fitted),
         "model_bandwidth_hz": bandwidth_hz(model),
@@ -307,14 +315,16 @@ def _set_up_recording(device: object, axis: str, cycles: int) -> None:
     device.WGO(1, 1)
 
 
-def write_frequency_response(out_dir: Path, measured: FrequencyResponse, model: FittedModel,
-                             frame_rate: float = 25.0, source: str = "fmu") -> dict:
-    """``freqresp.json`` (bandwidths, errors, fit, margins), ``freqresp.csv`` and ``bode.png``."""
-    from hardware_bridge.output import bode_plot, environment_info, write_csv, write_json
-
+def frequency_summary(measured: FrequencyResponse, model: FittedModel,
+                      frame_rate: float = 25.0, source: str = "fmu") -> dict:
+    """What a frequency-response check found (the content of ``freqresp.json`` but the
+    environment): measured, fitted and model bandwidths (Hz), the fitted and reference models,
+    the resonance, the per-frequency gain (dB) and phase (deg) errors, and the margins of the
+    visual loop at ``frame_rate`` (frames/s) with the fitted and with the model mirror. The
+    per-frequency errors are ``response_errors``."""
     comparison = compare(measured, model)
     fitted = FittedModel(**comparison["fitted_model"])
-    summary = {
+    return {
         "source": source,
         "bandwidth_hz": comparison["fitted_bandwidth_hz"],
         "bandwidth_crossing_hz": comparison["bandwidth_hz"],
@@ -322,17 +332,7 @@ def write_frequency_response(out_dir: Path, measured: FrequencyResponse, model: 
         **{k: comparison[k] for k in ("fitted_model", "reference_model", "resonance")},
         "margins_measured_mirror": visual_loop_margins(fitted, frame_rate),
         "margins_model_mirror": visual_loop_margins(model, frame_rate),
-        "environment": environment_info(),
     }
-    out_dir = Path(out_dir)
-    write_csv(out_dir / "freqresp.csv", {
-        "frequency_hz": measured.frequencies, "gain_db": measured.gain_db,
-        "phase_deg": measured.phase_deg,
-        "gain_error_db": np.array(comparison["gain_error_db"]),
-        "phase_error_deg": np.array(comparison["phase_error_deg"])})
-    write_json(out_dir / "freqresp.json", summary)
-    bode_plot(measured, model, fitted, out_dir / "bode.png", title=f"Mirror response ({source})")
-    return summary
 
 
 def measure_on_controller(fmu_path: Path, parameters: Mapping[str, object],

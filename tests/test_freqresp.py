@@ -10,6 +10,7 @@ import control
 import numpy as np
 import pytest
 
+from cosim.files.freqresp_files import write_frequency_response
 from hardware_bridge.freqresp import (
     FittedModel,
     FrequencyResponse,
@@ -18,7 +19,6 @@ from hardware_bridge.freqresp import (
     measure_fmu,
     model_transfer_function,
     visual_loop_margins,
-    write_frequency_response,
 )
 
 

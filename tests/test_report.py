@@ -17,7 +17,7 @@ def test_report_puts_both_controllers_beside_the_paper(tmp_path: Path, fmu_dir: 
     assert rows and f"| {paper['rms_e_w_mm']} |" in rows[0]
     assert rows[0].count("completed") == 2            # both controllers, whole path followed
     for controller in ("paper", "learned-jacobian"):
-        assert (tmp_path / "runs" / "stress" / "table2" / controller / "table.csv").is_file()
+        assert (tmp_path / "runs" / "stress" / "table2" / controller / "cases.csv").is_file()
     assert (tmp_path / "figures" / "speed-profiles.png").is_file()
     before = out.read_text()
     generate_report(out, tmp_path / "runs", workers=2, fmu_dir=fmu_dir, sections=["table2"],

@@ -1,4 +1,5 @@
-"""Scenario runs and sweeps: results folders, tables, plots and the ``run``/``list`` CLI."""
+"""Scenario runs and sweeps (compiled to studies): results folders, tables, plots and the
+``run``/``list`` CLI."""
 
 from __future__ import annotations
 
@@ -12,7 +13,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim.batch.runner import STATISTICS, _execute, case_name, format_metrics, run_scenario
+from cosim.batch.case_log import read_cases
+from cosim.batch.cases import case_folder
+from cosim.batch.definition import sweep_study
+from cosim.batch.digest import format_cases, format_metrics
+from cosim.batch.executors import Executor, run_jobs
+from cosim.batch.runner import run_scenario
+from cosim.files.case_files import STATISTICS
 from cosim.run.metrics import METRIC_KEYS, statistics
 from cosim.run.scenario import SCENARIO_DIR, load_scenario
 
@@ -140,11 +147,21 @@ def test_format_metrics_shows_every_row(single: tuple[Path, dict]) -> None:
 
 # ---- sweeps ----
 
-def test_case_names_are_readable() -> None:
-    assert case_name({"controller.speed": 0.015}) == "controller.speed=0.015"
-    assert case_name({"controller.alpha1": 0.1, "controller.alpha2": 3}) == \
-        "controller.alpha1=0.1,controller.alpha2=3"
-    assert case_name({"path.kind": "a/b c"}) == "path.kind=a_b_c"
+def folders(sweep: dict) -> list[str]:
+    study = sweep_study(load_scenario(HELIX, {"controller.name": "paper", **{
+        f"sweep.{key}": values for key, values in sweep.items()}}))
+    return [case_folder(study, index) for index in range(study.case_count)]
+
+
+def test_case_folder_names_are_readable_and_safe() -> None:
+    # ported from case_name ("controller.speed=0.015"): no '=' or ',' in folder names
+    assert folders({"controller.speed": [0.015]}) == ["controller.speed-0.015"]
+    assert folders({"controller.alpha1": [0.1], "controller.alpha2": [3.0]}) == \
+        ["controller.alpha1-0.1_controller.alpha2-3.0"]
+    assert folders({"calibration.mirror_jacobian_inverse": [[[1, 0], [0, 1]]]}) == \
+        ["calibration.mirror_jacobian_inverse-__1_0___0_1__"]
+    assert folders({"controller.speed": [0.015, 0.015, 0.02]}) == \
+        ["case-0", "case-1", "controller.speed-0.02"]  # a repeated name: the index instead
 
 
 def test_speed_sweep_in_one_process(tmp_path: Path, fmu_dir: Path,
@@ -153,25 +170,26 @@ def test_speed_sweep_in_one_process(tmp_path: Path, fmu_dir: Path,
     summary = run_scenario(scenario, tmp_path / "out", fmu_dir=fmu_dir, workers=1,
                            progress=False)
     out = tmp_path / "out"
-    header, rows = read_table(out / "table.csv")
-    assert header[:2] == ["controller.speed", "status"]
-    assert {"e_w_mm_rms", "e_L_px_max", "speed_mm_s_mean_converged"} <= set(header)
+    header, rows = read_table(out / "cases.csv")  # ported from table.csv
+    assert header[:4] == ["index", "seed", "controller.speed", "status"]
+    assert {"e_w_mm_rms", "e_L_px_max", "speed_mm_s_mean_converged", "folder"} <= set(header)
     assert [r["controller.speed"] for r in rows] == ["0.015", "0.025"]
-    for row, case in zip(rows, summary["cases"], strict=True):
+    cases = read_cases(out)
+    for row, case in zip(rows, cases, strict=True):
         folder = out / row["folder"]
-        assert folder.name == f"controller.speed={row['controller.speed']}"
+        assert folder.name == f"controller.speed-{row['controller.speed']}"
         for name in CASE_FILES:
             assert (folder / name).is_file(), (folder, name)
         saved = json.loads((folder / "summary.json").read_text())
         assert float(row["e_w_mm_rms_converged"]) == saved["metrics_converged"]["e_w_mm"]["rms"]
         assert row["status"] == saved["status"] == case["status"]
     # the v0 = 25 mm/s case is the single run: runs are deterministic
-    assert summary["cases"][1]["metrics"] == single[1]["metrics"]
+    assert cases[1]["metrics"] == single[1]["metrics"]
     assert_png(out / "sweep.png")
-    saved = json.loads((out / "summary.json").read_text())
-    assert [c["values"] for c in saved["cases"]] == [{"controller.speed": 0.015},
-                                                     {"controller.speed": 0.025}]
-    text = format_metrics(summary)
+    assert summary["finished"] == 2 and sum(summary["statuses"].values()) == 2
+    assert [c["sampled"] for c in cases] == [{"controller.speed": 0.015},
+                                             {"controller.speed": 0.025}]
+    text = format_cases(summary["study"], cases, ["controller.speed"])
     assert len(text.splitlines()) == 2 + 2 and "0.015" in text
 
 
@@ -181,12 +199,14 @@ def test_gain_grid_in_worker_processes(tmp_path: Path, fmu_dir: Path,
                                         '"controller.window" = [6, 8]')
     summary = run_scenario(scenario, tmp_path / "grid", fmu_dir=fmu_dir, workers=2,
                            progress=False)
-    _, rows = read_table(tmp_path / "grid" / "table.csv")
+    _, rows = read_table(tmp_path / "grid" / "cases.csv")
     grid = [(r["controller.lateral_gain"], r["controller.window"]) for r in rows]
     assert grid == [("0.5", "6"), ("0.5", "8"), ("1.0", "6"), ("1.0", "8")]
     assert all(r["status"] in ("completed", "incomplete", "timeout", "lost") for r in rows)
     # (1.0, 8) is the helix scenario's own settings: the same numbers as the single run
-    assert summary["cases"][3]["metrics_converged"] == single[1]["metrics_converged"]
+    assert summary["finished"] == 4
+    assert read_cases(tmp_path / "grid")[3]["metrics_converged"] == \
+        single[1]["metrics_converged"]
     assert_png(tmp_path / "grid" / "heatmap.png")
 
 
@@ -197,19 +217,20 @@ def test_a_case_that_raises_is_recorded_and_the_others_run(tmp_path: Path,
     scenario = sweep_scenario(tmp_path, '"target.height" = [0.020, 0.010]')
     summary = run_scenario(scenario, tmp_path / "out", fmu_dir=fmu_dir, workers=2,
                            progress=False)
-    bad, good = summary["cases"]
+    bad, good = read_cases(tmp_path / "out")
     assert bad["status"] == "error"
     assert "height must be in (0, diameter/2 = 0.015]" in bad["message"]
     assert "FmuCallError" in bad["message"]
     assert good["status"] in ("completed", "incomplete", "timeout", "lost")
-    _, rows = read_table(tmp_path / "out" / "table.csv")
+    assert summary["errors"] == 1
+    _, rows = read_table(tmp_path / "out" / "cases.csv")
     assert [r["status"] for r in rows] == ["error", good["status"]]
     assert rows[0]["e_w_mm_rms"] == "nan" and "diameter/2" in rows[0]["message"]
-    saved = json.loads((tmp_path / "out" / "target.height=0.02" / "summary.json").read_text())
+    saved = json.loads((tmp_path / "out" / "target.height-0.02" / "summary.json").read_text())
     assert saved["status"] == "error" and saved["metrics"]["e_w_mm"]["rms"] is None
-    assert not (tmp_path / "out" / "target.height=0.02" / "timeseries.csv").exists()
-    assert (tmp_path / "out" / "target.height=0.01" / "frames.csv").is_file()
-    assert "error" in format_metrics(summary).splitlines()[2]
+    assert not (tmp_path / "out" / "target.height-0.02" / "timeseries.csv").exists()
+    assert (tmp_path / "out" / "target.height-0.01" / "frames.csv").is_file()
+    assert "error" in format_cases("x", [bad, good], ["target.height"]).splitlines()[2]
 
 
 def test_bad_worker_count_is_refused(tmp_path: Path) -> None:
@@ -266,8 +287,9 @@ def test_cli_run_help_has_examples() -> None:
     assert "examples:" in result.stdout and "lasersteer run paper-static-helix" in result.stdout
 
 
-def exit_on_second(values: dict, scenario, fmu_paths: dict, case_dir: Path) -> dict:
-    """A sweep job (run in a worker process) whose second case kills its worker."""
+def exit_on_second(job: tuple) -> dict:
+    """A job (run in a worker process) whose second case kills its worker."""
+    values, _, _, case_dir = job
     if values["k"] == 2:
         os._exit(3)
     return {"values": values, "folder": case_dir.name, "status": "completed"}
@@ -276,7 +298,15 @@ def exit_on_second(values: dict, scenario, fmu_paths: dict, case_dir: Path) -> d
 def test_a_case_that_kills_its_worker_loses_only_itself(tmp_path: Path) -> None:
     scenario = load_scenario(HELIX)
     jobs = [({"k": k}, scenario, {}, tmp_path / f"k={k}") for k in (1, 2, 3)]
-    records = _execute(jobs, 2, False, "test", run=exit_on_second)
+    records: list[dict | None] = [None] * len(jobs)
+
+    def done(index: int, record: dict) -> None:
+        records[index] = record
+
+    def lost(index: int, message: str) -> dict:
+        return {"folder": jobs[index][3].name, "status": "error", "message": message}
+
+    run_jobs(exit_on_second, jobs, range(len(jobs)), done, lost, Executor(workers=2))
     assert [r["folder"] for r in records] == ["k=1", "k=2", "k=3"]
     assert [r["status"] for r in records] == ["completed", "error", "completed"]
     assert records[1]["message"].startswith("worker process died")

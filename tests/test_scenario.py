@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cosim.batch.cases import expand_cases
+from cosim.batch.definition import check_plant_values, load_study, sweep_study
 from cosim.run.scenario import (
     SCHEMA,
     ScenarioError,
@@ -21,9 +23,16 @@ from cosim.run.scenario import (
 from cosim.run.scene import build_scene, check_fmu_parameters, path_surface_coordinates
 
 SHIPPED = sorted(list_scenarios())
-PAPER_SCENARIOS = {"paper-static-helix", "paper-velocity-sweep", "paper-noise-sweep",
-                   "paper-deformable", "paper-gain-sweep", "bench-chip", "bench-chip-sigma",
+# Tables I-III's sweeps of the static helix are studies (studies/) and report sections
+PAPER_SCENARIOS = {"paper-static-helix", "paper-deformable", "bench-chip", "bench-chip-sigma",
                    "bench-chip-leo"}
+
+
+def cases_of(scenario) -> list[tuple[dict, object]]:
+    """A scenario's cases (its sweep compiled to a study): (the values set, the scenario)."""
+    study = sweep_study(scenario)
+    return [(case["sampled"], study.scenario.with_overrides(case["overrides"]))
+            for case in expand_cases(study)]
 
 
 def write(tmp_path: Path, text: str, name: str = "case.toml") -> Path:
@@ -53,7 +62,7 @@ def test_shipped_scenario_loads_and_every_case_validates(name: str) -> None:
     assert scenario.name == name  # [scenario] name matches the file name
     assert set(scenario.data) == set(SCHEMA)
     assert scenario["scenario"]["description"]
-    for values, case in scenario.cases():
+    for values, case in cases_of(scenario):
         assert case["sweep"] == {}
         for dotted, value in values.items():
             section, key = dotted.split(".")
@@ -68,7 +77,7 @@ def test_shipped_scenario_loads_and_every_case_validates(name: str) -> None:
 @pytest.mark.parametrize("name", SHIPPED)
 def test_shipped_scenario_plant_parameters_fit_the_fmus(name: str, mirror_fmu: Path,
                                                         target_fmu: Path) -> None:
-    for _, case in load_scenario(name).cases():
+    for _, case in cases_of(load_scenario(name)):
         check_fmu_parameters("mirror", case["mirror"], mirror_fmu)
         check_fmu_parameters("target", case["target"], target_fmu)
 
@@ -81,33 +90,43 @@ def test_shipped_scenario_has_a_header_comment(name: str) -> None:
 
 
 def test_sweep_cases_in_grid_order() -> None:
-    gains = load_scenario("paper-gain-sweep").cases()
+    # ported: paper-gain-sweep / paper-velocity-sweep are studies/table1-gains, v0-sweep
+    study = load_study("table1-gains")
+    gains = [(c["sampled"], study.scenario.with_overrides(c["overrides"]))
+             for c in expand_cases(study)]
     assert len(gains) == 36
     grid = [(v["controller.alpha1"], v["controller.alpha2"]) for v, _ in gains]
     steps = [round(0.1 * k, 1) for k in range(1, 7)]
     assert grid == [(a1, a2) for a1 in steps for a2 in steps]
     assert gains[20][1]["controller"]["alpha1"] == 0.4
     assert gains[20][1]["controller"]["alpha2"] == 0.3
-    speeds = [v["controller.speed"] for v, _ in load_scenario("paper-velocity-sweep").cases()]
+    speeds = [c["sampled"]["controller.speed"] for c in expand_cases(load_study("v0-sweep"))]
     assert speeds == [0.015, 0.016, 0.021, 0.025, 0.030, 0.032]
-    kinds = [case["path"]["kind"] for _, case in load_scenario("bench-chip").cases()]
+    kinds = [case["path"]["kind"] for _, case in cases_of(load_scenario("bench-chip"))]
     assert kinds == ["line", "sine", "spiral"]
     single = load_scenario("paper-static-helix")
-    assert single.cases() == [({}, single)]
+    ((values, case),) = cases_of(single)
+    assert values == {} and case.data == single.data
 
 
 def test_noise_sweep_reads_percent_of_the_motion_per_frame() -> None:
     """1..40 % of v0 T = 1 mm on the surface, in px at the working distance (7.2 px)."""
-    scenario = load_scenario("paper-noise-sweep")
+    # ported: paper-noise-sweep is studies/table3-noise.toml (the report computes the same)
+    from cosim.files.report import FAMILIES, _noise_px
+
+    study = load_study("table3-noise")
+    scenario = study.scenario
     speed = scenario["controller"]["speed"] * 1e3
     period = 1.0 / scenario["cameras"]["frame_rate"]
     mm_per_px = (scenario["calibration"]["working_distance"] * 1e3
                  / scenario["calibration"]["focal_length"])
     per_frame_px = speed * period / mm_per_px
     assert per_frame_px == pytest.approx(7.2)
-    amplitudes = scenario["sweep"]["cameras.noise_amplitude"]
+    amplitudes = study.grid["cameras.noise_amplitude"]
     assert amplitudes == pytest.approx([p / 100 * per_frame_px for p in (1, 10, 20, 30, 40)])
     assert scenario["cameras"]["noise_type"] == "uniform"
+    to_px = _noise_px(FAMILIES[0])
+    assert [to_px(p) for p in (1, 10, 20, 30, 40)] == pytest.approx(amplitudes)
 
 
 def test_an_empty_file_is_all_defaults(tmp_path: Path) -> None:
@@ -206,13 +225,13 @@ def test_bad_sweep(tmp_path: Path, text: str, message: str) -> None:
 
 
 def test_sweep_of_a_plant_parameter_is_checked_against_the_fmu(tmp_path: Path,
-                                                               mirror_fmu: Path) -> None:
-    # [mirror] passes through the schema; the FMU's model description decides
+                                                               fmu_paths: dict) -> None:
+    # [mirror] passes through the schema; the FMU's model description decides, before any
+    # case runs (ported from checking the first case's [mirror])
     scenario = load_scenario(write(tmp_path, '[sweep]\n"mirror.dampin" = [0.5, 0.7]\n'))
-    _, case = scenario.cases()[0]
     with pytest.raises(ScenarioError, match=re.escape(
             "scenario mirror.dampin is not a parameter of MirrorS334; expected one of [")):
-        check_fmu_parameters("mirror", case["mirror"], mirror_fmu)
+        check_plant_values(sweep_study(scenario), fmu_paths)
 
 
 @pytest.mark.parametrize(("text", "message"), [
@@ -367,4 +386,4 @@ def test_bad_overrides_name_the_field(overrides: dict, message: str) -> None:
 
 def test_an_override_can_add_a_sweep() -> None:
     scenario = load_scenario("paper-static-helix", {"sweep.controller.speed": [0.015, 0.03]})
-    assert [case["controller"]["speed"] for _, case in scenario.cases()] == [0.015, 0.03]
+    assert [case["controller"]["speed"] for _, case in cases_of(scenario)] == [0.015, 0.03]

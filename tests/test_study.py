@@ -1,4 +1,4 @@
-"""Studies (cosim/batch/study.py): one table whatever the executor, resume, errors, bad files,
+"""Studies (cosim/batch/): one table whatever the executor, resume, errors, bad files,
 analysis."""
 
 from __future__ import annotations
@@ -13,17 +13,11 @@ from pathlib import Path
 
 import pytest
 
-from cosim.batch.study import (
-    LOG,
-    TABLE,
-    StudyError,
-    analyse_study,
-    case_at,
-    expand_cases,
-    load_study,
-    read_cases,
-    run_study,
-)
+from cosim.batch.case_log import LOG, read_cases
+from cosim.batch.cases import case_at, expand_cases
+from cosim.batch.definition import StudyError, load_study
+from cosim.batch.records import TABLE
+from cosim.batch.study import analyse_study, run_study
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -2,17 +2,16 @@
 
 Closed-loop runs get the paper's Figs. 8-10 (``closed_loop_plots``: paths in both images, errors
 and speed over time, the path on the surface), and hardware-in-the-loop runs their loop timing
-(``loop_timing.png``: period and jitter per paced step); sweeps get the paper's Table I as a
-heat map, or a line plot for one swept key (``sweep_plots``). Lengths are drawn in mm, images in
-px.
+(``loop_timing.png``: period and jitter per paced step). Studies and sweeps have their plots
+in ``cosim.files.study_plots``. Lengths are drawn in mm, images in px.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import matplotlib
 
@@ -35,9 +34,6 @@ __all__ = [
     "plant_sweep_plot",
     "save_figure",
     "speed_plot",
-    "sweep_heatmap_plot",
-    "sweep_line_plot",
-    "sweep_plots",
 ]
 
 SIDES = ("left", "right")
@@ -220,93 +216,8 @@ def path3d_plot(result: RunResult, path: Path, title: str = "") -> None:
     save_figure(fig, path)
 
 
-# ---- sweeps (the paper's Table I) ----
-
-def sweep_plots(summary: Mapping[str, Any], out_dir: Path) -> Path | None:
-    """``heatmap.png`` for two swept keys, ``sweep.png`` for one; returns the path written
-    (None for three or more keys). ``summary`` is ``run_scenario``'s sweep summary."""
-    keys = list(summary["sweep"])
-    if len(keys) == 2:
-        path = Path(out_dir) / "heatmap.png"
-        sweep_heatmap_plot(summary, path)
-    elif len(keys) == 1:
-        path = Path(out_dir) / "sweep.png"
-        sweep_line_plot(summary, path)
-    else:
-        return None
-    return path
-
-
-def _label(value: Any) -> str:
-    return f"{value:g}" if isinstance(value, float) else str(value)
-
-
-def _converged_rms(case: Mapping[str, Any], key: str) -> float:
-    value = case["metrics_converged"][key]["rms"]
-    return math.nan if value is None else float(value)
-
-
-def sweep_heatmap_plot(summary: Mapping[str, Any], path: Path) -> None:
-    """Converged RMS e_w (mm) over a two-key grid; cases that did not complete are marked X
-    and the best completed case is outlined."""
-    (row_key, rows), (col_key, cols) = summary["sweep"].items()
-    cases = summary["cases"]  # grid order: the first key outermost
-    grid = np.array([_converged_rms(c, "e_w_mm") for c in cases]).reshape(len(rows), len(cols))
-    ok = np.array([c["status"] == "completed" for c in cases]).reshape(grid.shape)
-    fig, ax = plt.subplots(figsize=(max(1.1 * len(cols) + 3, 6), 0.8 * len(rows) + 2))
-    image = ax.imshow(np.ma.masked_invalid(np.where(ok, grid, np.nan)), cmap="viridis_r",
-                      origin="lower", aspect="auto")
-    fig.colorbar(image, ax=ax, label="RMS e_w after convergence (mm)")
-    for (i, j), value in np.ndenumerate(grid):
-        if not ok[i, j]:
-            ax.text(j, i, "X", ha="center", va="center", color="C3", fontsize=16,
-                    fontweight="bold")
-        elif math.isfinite(value):  # dark text on the bright (low) end of viridis_r
-            color = "k" if image.norm(value) < 0.5 else "w"
-            ax.text(j, i, f"{value:.3g}", ha="center", va="center", fontsize=8, color=color)
-    if np.any(ok & np.isfinite(grid)):
-        i, j = np.unravel_index(np.nanargmin(np.where(ok, grid, np.nan)), grid.shape)
-        ax.add_patch(plt.Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, ec="C3", lw=2))
-    ax.set_xticks(range(len(cols)), [_label(v) for v in cols])
-    ax.set_yticks(range(len(rows)), [_label(v) for v in rows])
-    ax.set(xlabel=col_key, ylabel=row_key,
-           title=f"{summary['scenario']['name']}: RMS e_w (X: not completed)")
-    ax.title.set_fontsize(10)
-    fig.tight_layout()
-    save_figure(fig, path)
-
-
-def _positions(values: Sequence[Any]) -> tuple[np.ndarray, bool]:
-    numeric = all(isinstance(v, int | float) and not isinstance(v, bool) for v in values)
-    return (np.array(values, float), True) if numeric else (np.arange(len(values), dtype=float),
-                                                            False)
-
-
-def sweep_line_plot(summary: Mapping[str, Any], path: Path) -> None:
-    """Converged RMS e_w and e_L (mm) against the one swept value; failures marked X."""
-    ((key, values),) = summary["sweep"].items()
-    cases = summary["cases"]
-    x, numeric = _positions(values)
-    fig, ax = plt.subplots(figsize=(8, 4.5))
-    for metric, label in (("e_w_mm", "RMS e_w"), ("e_L_mm", "RMS e_L"), ("e_R_mm", "RMS e_R")):
-        ax.plot(x, [_converged_rms(c, metric) for c in cases], "o-", lw=1, ms=4, label=label)
-    failed = np.array([c["status"] != "completed" for c in cases])
-    if failed.any():
-        ax.plot(x[failed], np.full(failed.sum(), 0.03), "X", color="C3", ms=10,
-                transform=ax.get_xaxis_transform(), label="not completed")
-    if not numeric:
-        ax.set_xticks(x, [_label(v) for v in values])
-    ax.set(xlabel=key, ylabel="after convergence (mm)",
-           title=f"{summary['scenario']['name']}: errors against {key}")
-    ax.set_ylim(bottom=0)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    save_figure(fig, path)
-
-
 # ---- hardware in the loop (gcs-hardening): the paced loop's period and jitter ----
-# (the Bode plot of the frequency-response check moved to hardware_bridge/output.py)
+# (the Bode plot of the frequency-response check: cosim/files/freqresp_files.py)
 
 def loop_timing_plot(trace: Mapping[str, np.ndarray], nominal: float, path: Path,
                      title: str = "") -> None:

@@ -3,30 +3,33 @@ running the scenarios.
 
 The paper's tables (``docs/paper-tables/*.csv``) are the anchor; nothing here is typed in by
 hand: the swept values (v0, noise, gains) are read from those tables, and every figure comes
-from a run written under ``results_dir``. Two scene families: the *stress* family (today's
-reconstruction: cameras turned toward the target, the controller told the paper's rough 0R = I)
-and the *paper set-up* (the paper's eqs. 21-22 read literally: the true cameras are the rough
-calibration). Every table shows the RMS e_w after convergence beside the whole run's, and the
-run's status with its coverage of the path.
+from a run written under ``results_dir``: a swept table is a study (``cosim.batch``: a grid
+over the scene, run afresh each time, its cases in ``cases.jsonl``), a single scene one case.
+Two scene families: the *stress* family (today's reconstruction: cameras turned toward the
+target, the controller told the paper's rough 0R = I) and the *paper set-up* (the paper's eqs.
+21-22 read literally: the true cameras are the rough calibration). Every table shows the RMS
+e_w after convergence beside the whole run's, and the run's status with its coverage of the
+path.
 """
 
 from __future__ import annotations
 
-import csv
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from cosim.batch.case_log import read_cases
+from cosim.batch.definition import sweep_study
 from cosim.batch.runner import run_scenario
+from cosim.batch.study import run_study
+from cosim.files.paper_tables import PAPER_TABLES, read_paper_table
 from cosim.files.results import environment_info, write_atomic
 from cosim.run.scenario import load_scenario
-from fmu.build import REPO_ROOT
 
 __all__ = ["FAMILIES", "PAPER_TABLES", "SECTIONS", "generate_report", "read_paper_table"]
 
-PAPER_TABLES = REPO_ROOT / "docs" / "paper-tables"
 CONTROLLERS = ("paper", "learned-jacobian")
 LABEL = {"paper": "paper's law", "learned-jacobian": "learned Jacobian"}
 BENCH = (("bench-chip", None), ("bench-chip-sigma", "sigma"), ("bench-chip-leo", "leo"))
@@ -52,35 +55,40 @@ FAMILIES = (
 )
 
 
-def read_paper_table(name: str) -> list[dict[str, str]]:
-    """Rows of a paper table CSV (comment lines start with '#')."""
-    with open(PAPER_TABLES / name, newline="") as f:
-        return list(csv.DictReader(line for line in f if not line.startswith("#")))
-
-
 # ---- running ----
 
 @dataclass
 class _Runs:
-    """Runs the report's experiments into ``root`` (one folder each)."""
+    """Runs the report's experiments into ``root`` (one folder each), each once."""
 
     root: Path
     fmu_dir: Path | None
-    workers: int | None
+    executor: dict[str, Any]        # workers, cluster
     log: Callable[[str], None]
-    done: dict[str, dict] = field(default_factory=dict)
+    done: dict[str, list[dict]] = field(default_factory=dict)
 
-    def run(self, folder: str, scenario: str, overrides: dict[str, Any]) -> dict:
+    def cases(self, folder: str, scenario: str, overrides: dict[str, Any],
+              case_folders: bool = False) -> list[dict]:
+        """The records of an experiment's cases (``sampled``, ``status``, ``coverage``,
+        metrics): a scene with a sweep (its own, or ``sweep.*`` overrides) as a study run
+        afresh, with a folder per case if ``case_folders``; otherwise its one case."""
         if folder not in self.done:
             self.log(f"running {folder} ...")
-            self.done[folder] = run_scenario(load_scenario(scenario, overrides),
-                                             self.root / folder, fmu_dir=self.fmu_dir,
-                                             workers=self.workers, progress=False)
+            self.done[folder] = self._run(self.root / folder,
+                                          load_scenario(scenario, overrides), case_folders)
         return self.done[folder]
 
+    def case(self, folder: str, scenario: str, overrides: dict[str, Any]) -> dict:
+        """The record of a scene's one case."""
+        return self.cases(folder, scenario, overrides)[0]
 
-def _cases(summary: dict) -> list[dict]:
-    return summary.get("cases", [{**summary, "values": {}}])
+    def _run(self, out: Path, scenario: Any, case_folders: bool) -> list[dict]:
+        options = {"fmu_dir": self.fmu_dir, "progress": False, **self.executor}
+        if not scenario["sweep"]:
+            return [{"sampled": {}, **run_scenario(scenario, out, **options)}]
+        run_study(sweep_study(scenario, case_folders=case_folders), out, restart=True,
+                  **options)
+        return read_cases(out)
 
 
 def _rms(case: dict, key: str = "e_w_mm", table: str = "metrics_converged") -> float:
@@ -115,7 +123,7 @@ def _sweep_table(title: str, column: str, paper: list[dict], key: str,
     head = " | ".join(f"{LABEL[c]} e_w conv / whole | {LABEL[c]} status" for c in CONTROLLERS)
     lines = [f"#### {title}", "", f"| {column} | paper e_L | paper e_w | {head} |",
              "|---" * (3 + 2 * len(CONTROLLERS)) + "|"]
-    by_value = {c: {repr(case["values"].get(key)): case for case in _cases(results[c])}
+    by_value = {c: {repr(case["sampled"].get(key)): case for case in results[c]}
                 for c in CONTROLLERS if c in results}
     for row in paper:
         first = row.get("v0_mm_s") or row.get("noise_percent")
@@ -128,10 +136,14 @@ def _sweep_table(title: str, column: str, paper: list[dict], key: str,
     return [*lines, ""]
 
 
-def _gain_grid(title: str, paper: list[dict], summary: dict) -> list[str]:
+def _gains(cases: list[dict]) -> dict[tuple[float, float], dict]:
+    return {(c["sampled"]["controller.alpha1"], c["sampled"]["controller.alpha2"]): c
+            for c in cases}
+
+
+def _gain_grid(title: str, paper: list[dict], cases: list[dict]) -> list[str]:
     """Table I: the paper's law's gains, ours (paper's); X = not completed."""
-    ours = {(c["values"]["controller.alpha1"], c["values"]["controller.alpha2"]): c
-            for c in _cases(summary)}
+    ours = _gains(cases)
     alpha2 = sorted({float(r["alpha2"]) for r in paper})
     lines = [f"#### {title}", "", "| alpha1 \\ alpha2 | " + " | ".join(f"{a:g}" for a in alpha2)
              + " |", "|---" * (len(alpha2) + 1) + "|"]
@@ -147,10 +159,9 @@ def _gain_grid(title: str, paper: list[dict], summary: dict) -> list[str]:
     return [*lines, ""]
 
 
-def _within(paper: list[dict], summary: dict) -> str:
+def _within(paper: list[dict], cases: list[dict]) -> str:
     """How the paper's law's converging cells compare with the paper's."""
-    ours = {(c["values"]["controller.alpha1"], c["values"]["controller.alpha2"]): c
-            for c in _cases(summary)}
+    ours = _gains(cases)
     ratios, agree = [], 0
     for row in paper:
         case = ours.get((float(row["alpha1"]), float(row["alpha2"])))
@@ -192,7 +203,7 @@ def _speed_values() -> list[float]:
     return [float(r["v0_mm_s"]) / 1e3 for r in read_paper_table("table2_static_velocity.csv")]
 
 
-def _noise_px(runs: _Runs, family: Family) -> Callable[[str], float]:
+def _noise_px(family: Family) -> Callable[[str | float], float]:
     """Noise percent -> uniform amplitude (px): the percentage of the spot's motion per frame,
     v0 T, at the rough calibration's scale (docs/scenes.md)."""
     scenario = load_scenario(family.static)
@@ -204,9 +215,9 @@ def _noise_px(runs: _Runs, family: Family) -> Callable[[str], float]:
 
 def _table2(runs: _Runs, family: Family) -> list[str]:
     speeds = _speed_values()
-    results = {c: runs.run(f"{family.key}/table2/{c}", family.static, {
-        "controller.name": c, "scenario.duration": 10.0, "sweep.controller.speed": speeds})
-        for c in CONTROLLERS}
+    results = {c: runs.cases(f"{family.key}/table2/{c}", family.static, {
+        "controller.name": c, "scenario.duration": 10.0, "sweep.controller.speed": speeds},
+        case_folders=True) for c in CONTROLLERS}  # Fig. 10 reads their frames.csv
     return _sweep_table(f"Table II, {family.key}: static helix vs v0 (RMS e_w, mm)",
                         "v0 (mm/s)", read_paper_table("table2_static_velocity.csv"),
                         "controller.speed", results, lambda v: float(v) / 1e3)
@@ -214,9 +225,9 @@ def _table2(runs: _Runs, family: Family) -> list[str]:
 
 def _table3(runs: _Runs, family: Family) -> list[str]:
     paper = read_paper_table("table3_noise.csv")
-    to_px = _noise_px(runs, family)
+    to_px = _noise_px(family)
     amplitudes = [to_px(r["noise_percent"]) for r in paper]
-    results = {c: runs.run(f"{family.key}/table3/{c}", family.static, {
+    results = {c: runs.cases(f"{family.key}/table3/{c}", family.static, {
         "controller.name": c, "cameras.noise_type": "uniform",
         "sweep.cameras.noise_amplitude": amplitudes}) for c in CONTROLLERS}
     return _sweep_table(f"Table III, {family.key}: uniform detection noise, v0 = 25 mm/s "
@@ -225,7 +236,7 @@ def _table3(runs: _Runs, family: Family) -> list[str]:
 
 
 def _table4(runs: _Runs, family: Family) -> list[str]:
-    results = {c: runs.run(f"{family.key}/table4/{c}", family.deformable, {
+    results = {c: runs.cases(f"{family.key}/table4/{c}", family.deformable, {
         "controller.name": c, "sweep.controller.speed": _speed_values()}) for c in CONTROLLERS}
     return _sweep_table(f"Table IV, {family.key}: deformable helix vs v0 (RMS e_w, mm)",
                         "v0 (mm/s)", read_paper_table("table4_deformable.csv"),
@@ -236,13 +247,13 @@ def _table1(runs: _Runs, family: Family, delay: float = 0.0) -> list[str]:
     paper = read_paper_table("table1_gains.csv")
     alphas = sorted({float(r["alpha1"]) for r in paper})
     folder = f"{family.key}/table1/paper" + (f"-delay-{delay * 1e3:g}ms" if delay else "")
-    summary = runs.run(folder, family.static, {
+    cases = runs.cases(folder, family.static, {
         "controller.name": "paper", "scenario.loop_delay": delay,
         "sweep.controller.alpha1": alphas, "sweep.controller.alpha2": alphas})
     where = f", loop delay {delay * 1e3:g} ms" if delay else ""
     return [*_gain_grid(f"Table I, {family.key}{where}: the paper's law's gains, RMS e_w (mm), "
-                        "ours (paper); X = not completed", paper, summary),
-            _within(paper, summary), ""]
+                        "ours (paper); X = not completed", paper, cases),
+            _within(paper, cases), ""]
 
 
 def _table5(runs: _Runs) -> list[str]:
@@ -255,9 +266,8 @@ def _table5(runs: _Runs) -> list[str]:
     found: dict[str, dict[str, dict]] = {}
     for scenario, path in BENCH:
         for c in CONTROLLERS:
-            for case in _cases(runs.run(f"bench/{scenario}/{c}", scenario,
-                                        {"controller.name": c})):
-                kind = case["values"].get("path.kind") or path or "spiral"
+            for case in runs.cases(f"bench/{scenario}/{c}", scenario, {"controller.name": c}):
+                kind = case["sampled"].get("path.kind") or path or "spiral"
                 found.setdefault(kind, {})[c] = case
     for path, row in paper.items():
         cells = []
@@ -307,8 +317,8 @@ def _ablation(runs: _Runs, family: Family) -> list[str]:
              "mm/s | status |", "|---|---|---|---|---|---|"]
     for c in CONTROLLERS:
         for k, (label, overrides) in enumerate(ABLATION[c]):
-            case = runs.run(f"{family.key}/ablation/{c}-{k}", family.static,
-                            {"controller.name": c, **overrides})
+            case = runs.case(f"{family.key}/ablation/{c}-{k}", family.static,
+                             {"controller.name": c, **overrides})
             speed = (case["metrics_converged"]["speed_mm_s"] or {}).get("mean")
             lines.append(f"| {LABEL[c]} | {label} | {_both(case)} | "
                          f"{_fmt(_rms(case, 'e_L_px'), 3)} | {_fmt(speed, 1)} | "
@@ -319,7 +329,7 @@ def _ablation(runs: _Runs, family: Family) -> list[str]:
 def _unseen(runs: _Runs) -> list[str]:
     rows = []
     for scenario in UNSEEN:
-        cases = {c: runs.run(f"unseen/{scenario}/{c}", scenario, {"controller.name": c})
+        cases = {c: runs.case(f"unseen/{scenario}/{c}", scenario, {"controller.name": c})
                  for c in CONTROLLERS}
         rows.append((f"`{scenario}`: {load_scenario(scenario)['scenario']['description']}",
                      cases))
@@ -327,8 +337,8 @@ def _unseen(runs: _Runs) -> list[str]:
 
 
 def _static(runs: _Runs, family: Family) -> list[str]:
-    rows = [(f"`{family.static}`", {c: runs.run(f"{family.key}/static/{c}", family.static,
-                                                {"controller.name": c})
+    rows = [(f"`{family.static}`", {c: runs.case(f"{family.key}/static/{c}", family.static,
+                                                 {"controller.name": c})
                                     for c in CONTROLLERS})]
     return _case_table(f"The static helix, {family.key} ({family.title})", rows)
 
@@ -356,14 +366,16 @@ def _figures(runs: _Runs, figures: Path) -> list[str]:
 def generate_report(out_path: Path, results_dir: Path, workers: int | None = None,
                     fmu_dir: Path | None = None, sections: Sequence[str] | None = None,
                     families: Sequence[str] | None = None,
-                    log: Callable[[str], None] = print) -> Path:
+                    log: Callable[[str], None] = print, cluster: str | None = None) -> Path:
     """Run the report's experiments into ``results_dir`` and write ``out_path`` (and its
-    figures beside it, in ``figures/``); ``sections`` and ``families`` pick a part of it."""
+    figures beside it, in ``figures/``); ``sections`` and ``families`` pick a part of it;
+    ``workers`` and ``cluster`` are the executor of its sweeps
+    (``cosim.batch.executors.Executor``)."""
     chosen = list(sections or SECTIONS)
     unknown = set(chosen) - set(SECTIONS)
     if unknown:
         raise ValueError(f"report sections must be among {list(SECTIONS)}, got {sorted(unknown)}")
-    runs = _Runs(Path(results_dir), fmu_dir, workers, log)
+    runs = _Runs(Path(results_dir), fmu_dir, {"workers": workers, "cluster": cluster}, log)
     body: list[str] = []
     for family in (f for f in FAMILIES if families is None or f.key in families):
         body += [f"### Scene family: {family.key} ({family.title})", ""]

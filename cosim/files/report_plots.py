@@ -23,21 +23,23 @@ def _frames(path: Path) -> dict[str, np.ndarray]:
     return {k: np.array([float(r[k]) for r in rows]) for k in ("time", "speed_mm_s")}
 
 
-def speed_overlay_plot(summaries: Mapping[tuple[str, str], dict], root: Path,
+def speed_overlay_plot(sweeps: Mapping[tuple[str, str], list[dict]], root: Path,
                        path: Path) -> None:
     """One panel per (family, controller): the spot's speed on the surface over time for
-    every v0 of the sweep (mm/s), with each v0 dashed."""
-    keys = sorted(summaries)
+    every v0 of the sweep (mm/s), with each v0 dashed. ``sweeps``: the cases' records
+    (``cases.jsonl``) of ``root/<family>/table2/<controller>``, whose case folders hold their
+    ``frames.csv``."""
+    keys = sorted(sweeps)
     fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys), 3.8), squeeze=False,
                              sharey=True)
     for ax, key in zip(axes[0], keys, strict=True):
         family, controller = key
-        for k, case in enumerate(summaries[key]["cases"]):
-            v0 = case["values"]["controller.speed"] * 1e3
-            frames = root / family / "table2" / controller / case["folder"] / "frames.csv"
-            if not frames.is_file():
+        for k, case in enumerate(sweeps[key]):
+            v0 = case["sampled"]["controller.speed"] * 1e3
+            frames = root / family / "table2" / controller / (case.get("folder") or "")
+            if not case.get("folder") or not (frames / "frames.csv").is_file():
                 continue
-            data = _frames(frames)
+            data = _frames(frames / "frames.csv")
             color = f"C{k % 10}"
             ax.plot(data["time"], data["speed_mm_s"], color=color, lw=1.2,
                     label=f"v0 = {v0:g} mm/s")
@@ -56,18 +58,18 @@ def _grid(cases: list[dict], alphas: list[float]) -> tuple[np.ndarray, np.ndarra
     values = np.full((len(alphas), len(alphas)), np.nan)
     ok = np.zeros_like(values, dtype=bool)
     for case in cases:
-        i = alphas.index(case["values"]["controller.alpha1"])
-        j = alphas.index(case["values"]["controller.alpha2"])
+        i = alphas.index(case["sampled"]["controller.alpha1"])
+        j = alphas.index(case["sampled"]["controller.alpha2"])
         rms = (case.get("metrics_converged") or {}).get("e_w_mm", {}).get("rms")
         values[i, j] = math.nan if rms is None else rms
         ok[i, j] = case["status"] == "completed"
     return values, ok
 
 
-def table1_heatmaps(summaries: Mapping[str, dict], paper: list[dict], path: Path) -> None:
-    """The paper's Table I beside ours for each family, one logarithmic colour scale for all;
-    alpha1 down the rows (0.1 at the top) and alpha2 across, as the paper prints it; X marks a
-    run that did not complete (the paper's failed tests)."""
+def table1_heatmaps(grids: Mapping[str, list[dict]], paper: list[dict], path: Path) -> None:
+    """The paper's Table I beside ours for each family (its cases' records), one logarithmic
+    colour scale for all; alpha1 down the rows (0.1 at the top) and alpha2 across, as the paper
+    prints it; X marks a run that did not complete (the paper's failed tests)."""
     from matplotlib.colors import LogNorm
 
     alphas = sorted({float(r["alpha1"]) for r in paper})
@@ -76,8 +78,8 @@ def table1_heatmaps(summaries: Mapping[str, dict], paper: list[dict], path: Path
         i, j = alphas.index(float(r["alpha1"])), alphas.index(float(r["alpha2"]))
         paper_values[i, j] = float(r["rms_mm"]) if r["rms_mm"] else np.nan
     panels = [("paper (Table I)", paper_values, ~np.isnan(paper_values))]
-    for family, summary in summaries.items():
-        panels.append((f"ours, {family}", *_grid(summary["cases"], alphas)))
+    for family, cases in grids.items():
+        panels.append((f"ours, {family}", *_grid(cases, alphas)))
     finite = np.concatenate([v[ok & np.isfinite(v)] for _, v, ok in panels])
     norm = LogNorm(vmin=max(float(finite.min()), 1e-4), vmax=float(finite.max()))
     fig, axes = plt.subplots(1, len(panels), figsize=(4.3 * len(panels), 4.2), squeeze=False)

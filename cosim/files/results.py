@@ -26,7 +26,7 @@ from fmu.build import REPO_ROOT
 __all__ = ["environment_info", "write_atomic", "write_csv", "write_json"]
 
 PACKAGES = ("lasersteer", "fmpy", "numpy", "scipy", "control", "opencv-python-headless",
-            "matplotlib")
+            "matplotlib", "pipython")
 
 
 def write_atomic(path: Path, data: bytes) -> None:

@@ -118,7 +118,7 @@ SCHEMA: dict[str, dict[str, Setting]] = {
         "unit_scale": Setting(float, 1e-6, 0.0, 1.0, low_open=True, doc="rad per device unit"),
         "safety_margin": Setting(float, 0.02, 0.0, 0.5, doc="share of the travel kept free"),
     },
-    "sweep": {},        # "section.key" = [values ...]: one case per combination
+    "sweep": {},        # "section.key" = [values ...]: a grid, run as a study (cosim.batch)
 }
 
 
@@ -148,17 +148,6 @@ class Scenario:
 
     def __getitem__(self, section: str) -> dict[str, Any]:
         return self.data[section]
-
-    def cases(self) -> list[tuple[dict[str, Any], Scenario]]:
-        """The sweep's cases: (the values set, the scenario with them), in grid order."""
-        sweep = self.data["sweep"]
-        if not sweep:
-            return [({}, self)]
-        keys = list(sweep)
-        combos: list[dict[str, Any]] = [{}]
-        for key in keys:
-            combos = [{**c, key: v} for c in combos for v in sweep[key]]
-        return [(combo, self.with_overrides(combo, drop_sweep=True)) for combo in combos]
 
     def with_overrides(self, overrides: dict[str, Any], drop_sweep: bool = False) -> Scenario:
         """This scenario with ``{"section.key": value}`` set (validated again)."""
