@@ -8,7 +8,9 @@ share (``--workers N``, ``--cluster tcp://HOST:PORT``); ``run_jobs`` runs the jo
   worker dies is not lost with the others: the jobs of a broken pool are rerun one at a time,
   so that only the job that kills its worker is recorded as lost. The workers die with the
   process that started them, even if it is killed (``kill -9``): on Linux through
-  ``prctl(PR_SET_PDEATHSIG, SIGKILL)``, elsewhere a thread that watches the parent's pid;
+  ``prctl(PR_SET_PDEATHSIG, SIGKILL)`` (armed against the thread that started the worker:
+  ``run_jobs``'s caller, which outlives the pool), elsewhere a thread that watches the
+  parent's pid;
 - on an existing Dask distributed cluster (``pip install -e ".[cluster]"``).
 
 At most a few jobs per worker are in flight, so that memory stays flat whatever the number of
