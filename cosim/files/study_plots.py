@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from cosim.files.case_files import COMPLETED
 from cosim.files.plots import plt, save_figure
 
 __all__ = ["grid_heatmap_plot", "grid_line_plot", "parameter_plot"]
@@ -108,7 +109,7 @@ def grid_line_plot(key: str, values: Sequence[Any], records: Sequence[Mapping[st
         if all(metric in r.get("metrics_converged", {}) for r in records):
             ax.plot(x, [_converged_rms(r, metric) for r in records], "o-", lw=1, ms=4,
                     label=label)
-    failed = np.array([r["status"] != "completed" for r in records])
+    failed = np.array([r["status"] != COMPLETED for r in records])
     if failed.any():
         ax.plot(x[failed], np.full(failed.sum(), 0.03), "X", color="C3", ms=10,
                 transform=ax.get_xaxis_transform(), label="not completed")
