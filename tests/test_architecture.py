@@ -24,16 +24,13 @@ FLOORS: list[tuple[str, ...]] = [  # bottom first; each row one floor, each entr
     ("fmu",),                               # build, validate and load FMUs
     ("controllers", "hardware_bridge"),     # control laws and vision; the PI E-727 bridge
     ("cosim", "cosim.run"),                 # one run: scenario -> scene -> closed loop
-    ("cosim.files",),                       # writers, plots, the report
+    ("cosim.files",),                       # writers, plots
     ("cosim.batch", "cosim.interop", "cosim.vision"),  # sweeps/studies; export; vision check
+    ("cosim.files.report",),                # the report: runs studies, writes docs/
     ("cosim.cli",),                         # the command line
 ]
 
-EXCEPTIONS: dict[tuple[str, str], str] = {  # (importer, imported): why, until when
-    ("cosim.files.report", "cosim.batch.runner"):
-        "the report runs the paper's scenarios; it moves above the batch floor (or runs "
-        "studies through an executor) with the batch restructure (issue 12 item 1)",
-}
+EXCEPTIONS: dict[tuple[str, str], str] = {}  # (importer, imported): why, until when
 
 
 def unit_of(module: str) -> str | None:
