@@ -104,6 +104,25 @@ def test_dask_local_cluster_gives_the_same_table(small: Path, fmu_dir: Path, poo
     assert (tmp_path / TABLE).read_text() == (pool_run / TABLE).read_text()
 
 
+def test_cluster_workers_without_a_compiler_run_the_fmus_shipped_to_them(
+        small: Path, fmu_dir: Path, pool_run: Path, tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    distributed = pytest.importorskip("distributed")
+    (tmp_path / "worker-tmp").mkdir()
+    with monkeypatch.context() as env:  # the workers start where nothing can be built:
+        env.setenv("PATH", str(tmp_path / "empty"))  # no compiler on the PATH,
+        env.delenv("CC", raising=False)
+        env.setenv("LASERSTEER_MODELS_DIR", str(tmp_path / "no-models"))  # no model sources
+        env.setenv("TMPDIR", str(tmp_path / "worker-tmp"))
+        cluster = distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                                           dashboard_address=None)
+    with cluster:
+        run_study(load_study(small), tmp_path / "run", cluster=cluster.scheduler_address,
+                  fmu_dir=fmu_dir, progress=False)
+    assert (tmp_path / "run" / TABLE).read_text() == (pool_run / TABLE).read_text()
+    assert list((tmp_path / "worker-tmp").glob("lasersteer-fmus-*/MirrorS334.fmu"))
+
+
 def test_resume_after_a_kill_loses_nothing_and_repeats_nothing(small: Path, fmu_dir: Path,
                                                                pool_run: Path,
                                                                tmp_path: Path) -> None:

@@ -79,16 +79,18 @@ class Executor:
 
 
 def run_jobs(run: Run, jobs: Sequence[Any], indices: Sequence[int], done: Done, lost: Lost,
-             executor: Executor = Executor()) -> None:
+             executor: Executor = Executor(), shipped: Any = None) -> None:
     """Run ``run(jobs[i])`` for each ``i`` in ``indices`` on ``executor`` and call
     ``done(i, record)`` as each finishes (in any order, in this process).
 
     A job whose worker dies, or that cannot be sent to it, gets ``done(i, lost(i, message))``;
-    ``message`` starts with ``worker process died`` for a worker that died.
+    ``message`` starts with ``worker process died`` for a worker that died. ``shipped`` goes to
+    the jobs on a cluster only, sent once to every worker: ``run(jobs[i], shipped)`` there
+    (e.g. the built FMUs, for workers that cannot build them).
     """
     indices = list(indices)
     if executor.cluster is not None:
-        _run_dask(run, jobs, indices, done, lost, executor.cluster)
+        _run_dask(run, jobs, indices, done, lost, executor.cluster, shipped)
         return
     workers = executor.for_jobs(len(indices)).workers or 1
     if workers == 1:
@@ -177,12 +179,13 @@ def _collect(index: int, future: Future, done: Done, lost: Lost,
 # ---- Dask ----
 
 def _run_dask(run: Run, jobs: Sequence[Any], indices: Sequence[int], done: Done, lost: Lost,
-              address: str) -> None:
+              address: str, shipped: Any = None) -> None:
     """``run_jobs`` on an existing Dask distributed cluster."""
     from distributed import Client, as_completed
 
     with Client(address) as client:
         client.wait_for_workers(1, timeout=WORKER_TIMEOUT)
+        extra = () if shipped is None else (client.scatter(shipped, broadcast=True),)
         pending = iter(indices)
         futures: dict[str, int] = {}
 
@@ -192,7 +195,7 @@ def _run_dask(run: Run, jobs: Sequence[Any], indices: Sequence[int], done: Done,
                 index = next(pending, None)
                 if index is None:
                     return
-                future = client.submit(run, jobs[index], pure=False)
+                future = client.submit(run, jobs[index], *extra, pure=False)
                 futures[future.key] = index
                 queue.add(future)
 

@@ -48,6 +48,7 @@ from cosim.files.case_files import (
 from cosim.files.folder_lock import folder_lock
 from cosim.files.results import write_atomic, write_json
 from cosim.run.scenario import Scenario
+from fmu.bundle import FmuBundle
 
 __all__ = ["CaseJob", "analyse_study", "run_study", "run_study_case"]
 
@@ -120,7 +121,15 @@ def _run_cases(study: Study, out_dir: Path, todo: list[int], before: int, execut
             advance(f"#{index}: {record['status']}")
 
         run_jobs(run_study_case, jobs, todo, done,
-                 lambda index, message: lost_record(study, index, message), executor)
+                 lambda index, message: lost_record(study, index, message), executor,
+                 shipped=_shipped_fmus(fmu_dir) if executor.cluster else None)
+
+
+def _shipped_fmus(fmu_dir: Path | None) -> FmuBundle:
+    """The FMUs built here, for cluster workers (which need no compiler then)."""
+    from fmu.build import build_fmus
+
+    return FmuBundle.read(build_fmus(fmu_dir))
 
 
 @contextlib.contextmanager
@@ -189,20 +198,22 @@ class CaseJob:
 _FMU_CACHE: dict[str, dict[str, Path]] = {}
 
 
-def _worker_fmus(fmu_dir: str | None) -> dict[str, Path]:
-    """The plant FMUs, built (or found up to date) once per worker process."""
-    key = fmu_dir or ""
+def _worker_fmus(fmu_dir: str | None, shipped: FmuBundle | None = None) -> dict[str, Path]:
+    """The plant FMUs, shipped with the jobs (a cluster) or built (or found up to date) once
+    per worker process."""
+    key = shipped.digest if shipped is not None else fmu_dir or ""
     if key not in _FMU_CACHE:
         from fmu.build import build_fmus
 
-        _FMU_CACHE[key] = build_fmus(Path(fmu_dir) if fmu_dir else None)
+        _FMU_CACHE[key] = (shipped.unpack() if shipped is not None
+                           else build_fmus(Path(fmu_dir) if fmu_dir else None))
     return _FMU_CACHE[key]
 
 
-def run_study_case(job: CaseJob) -> dict[str, Any]:
+def run_study_case(job: CaseJob, shipped: FmuBundle | None = None) -> dict[str, Any]:
     """Run one case (in a pool process, a Dask worker or here) and return its record (with,
     for a case folder, the folder's files under ``files``). An exception is recorded with
-    status ``error``, its message and traceback."""
+    status ``error``, its message and traceback. ``shipped``: the FMUs, on a cluster."""
     from cosim.run.case import run_case
 
     started = time.perf_counter()
@@ -210,7 +221,7 @@ def run_study_case(job: CaseJob) -> dict[str, Any]:
     folder = job.case.get("folder")
     try:
         scenario = scenario.with_overrides(job.case["overrides"])
-        result = run_case(scenario, _worker_fmus(job.fmu_dir))
+        result = run_case(scenario, _worker_fmus(job.fmu_dir, shipped))
         summary = case_summary(result, scenario)
         files = _rendered(lambda d: write_case(result, scenario, d)) if folder else None
     except Exception as error:  # recorded, so that the study goes on
