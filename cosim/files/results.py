@@ -6,7 +6,9 @@ complete or absent.
 
 from __future__ import annotations
 
+import copy
 import csv
+import functools
 import io
 import json
 import os
@@ -78,16 +80,18 @@ def _git_commit() -> str | None:
 
 def environment_info() -> dict[str, Any]:
     """Versions and provenance recorded next to every result."""
+    return {"created": datetime.now(UTC).isoformat(timespec="seconds"),
+            **copy.deepcopy(_provenance())}
+
+
+@functools.cache
+def _provenance() -> dict[str, Any]:
+    """What does not change while a process runs (asked once: a study records it per case)."""
     versions = {}
     for package in PACKAGES:
         try:
             versions[package] = metadata.version(package)
         except metadata.PackageNotFoundError:
             versions[package] = None
-    return {
-        "created": datetime.now(UTC).isoformat(timespec="seconds"),
-        "python": sys.version.split()[0],
-        "platform": platform.platform(),
-        "git_commit": _git_commit(),
-        "packages": versions,
-    }
+    return {"python": sys.version.split()[0], "platform": platform.platform(),
+            "git_commit": _git_commit(), "packages": versions}
