@@ -200,7 +200,7 @@ def _export(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario, dict(parse_override(text) for text in args.set))
     result = export_scenario(scenario, args.out, bake_parameters=args.bake_parameters,
-                             fmu_dir=args.fmu_dir)
+                             fmu_dir=args.fmu_dir, closed_loop=args.closed_loop)
     print(f"exported {scenario.name} to {result.folder}")
     for path in (result.ssp, result.osp, *sorted(set(result.fmus.values())), result.readme):
         print(f"  {path}")
@@ -211,12 +211,16 @@ EXPORT_EPILOG = """\
 examples:
   lasersteer export paper-static-helix --out export/helix
   lasersteer export bench-chip --out export/chip --bake-parameters
+  lasersteer export paper-static-helix --closed-loop --out export/helix-loop
 
 Writes DIR/<scenario>.ssp (SSP 1.0 with the FMUs and .ssv parameter sets),
 DIR/OspSystemStructure.xml (OSP libcosim), DIR/fmu/*.fmu, DIR/parameters/*.ssv and
 DIR/README.txt (the mirror inputs to drive, the camera outputs to read, the units); see
-docs/export.md. Exit code 1, with nothing
-written, if the scenario's values are invalid for the FMUs or DIR holds something else.
+docs/export.md. With --closed-loop the controller is exported too (a native C FMU of the
+learned-jacobian controller with the scenario's settings and rough calibration): the system
+then runs the scenario on its own, with no input to drive. Exit code 1, with nothing
+written, if the scenario's values are invalid for the FMUs, its controller has no FMU
+(--closed-loop), or DIR holds something else.
 """
 
 
@@ -233,6 +237,9 @@ def _add_export(commands: argparse._SubParsersAction) -> None:
                         help="rebuild the FMUs with the scenario's values as start values")
     export.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                         help="override a scenario value (a TOML value); repeatable")
+    export.add_argument("--closed-loop", action="store_true",
+                        help="export the controller too: plant + learned-jacobian controller "
+                             "FMU, a system with no open input")
     export.add_argument("--fmu-dir", type=Path, default=None,
                         help="where to build the FMUs (default: build/fmu)")
     export.set_defaults(func=_export)

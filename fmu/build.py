@@ -23,6 +23,7 @@ import fmpy
 from fmu.spec import ModelSpec, load_spec, render_header, render_model_description
 
 __all__ = [
+    "CONTROLLER_NAMES",
     "MODEL_NAMES",
     "DEFAULT_MARKER_COUNT",
     "BuildError",
@@ -32,13 +33,15 @@ __all__ = [
     "models_dir",
 ]
 
-MODEL_NAMES = ("MirrorS334", "DeformableTarget", "PinholeCamera")
+MODEL_NAMES = ("MirrorS334", "DeformableTarget", "PinholeCamera")   # the plant
+CONTROLLER_NAMES = ("LearnedJacobian",)                               # controller FMUs
 DEFAULT_MARKER_COUNT = 64
 MAX_MARKER_COUNT = 999
 FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
 COMMON_FILES = ("fmu_variables.h", "fmu_instance.h", "fmu_core.h", "fmu_core.c", "fmi2_shim.c",
                 "vec3.h")
-SOURCE_FILES = ("fmu_core.c", "fmi2_shim.c", "model.c")  # compiled, in this order
+SOURCE_FILES = ("fmu_core.c", "fmi2_shim.c", "model.c")  # compiled, in this order (then the
+                                                         # model's own [model].sources)
 CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden",
           "-Wall", "-Wextra", "-Werror")
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -85,11 +88,20 @@ def _fmi_headers() -> dict[str, bytes]:
     return {h: (folder / h).read_bytes() for h in FMI_HEADERS}
 
 
+def _source_files(spec: ModelSpec) -> list[str]:
+    """The C files compiled into the model, in order."""
+    return [*SOURCE_FILES, *spec.sources]
+
+
 def _sources(name: str, spec: ModelSpec, marker_count: int) -> dict[str, bytes]:
     """Every file of ``sources/`` by name: shared core, model files, generated header, headers."""
     common, model = models_dir() / "common", models_dir() / name
     files = {f: (common / f).read_bytes() for f in COMMON_FILES}
-    files.update({f: (model / f).read_bytes() for f in ("config.h", "model.c")})
+    own = ("config.h", "model.c", *spec.sources, *spec.headers)
+    missing = [f for f in own if not (model / f).is_file()]
+    if missing:
+        raise BuildError(f"{name}: {missing} listed in variables.toml are missing from {model}")
+    files.update({f: (model / f).read_bytes() for f in own})
     files["variables.h"] = render_header(spec, marker_count).encode()
     files.update(_fmi_headers())
     return files
@@ -139,9 +151,10 @@ def _fingerprint(files: dict[str, bytes], description: str, cc: str,
     return digest.hexdigest()
 
 
-def _compile(cc: str, source_dir: Path, library: Path, extra_cflags: tuple[str, ...] = ()) -> None:
+def _compile(cc: str, source_dir: Path, library: Path, sources: list[str],
+             extra_cflags: tuple[str, ...] = ()) -> None:
     command = [cc, *CFLAGS, *extra_cflags, "-I", str(source_dir),
-               *[str(source_dir / f) for f in SOURCE_FILES], "-o", str(library), "-lm"]
+               *[str(source_dir / f) for f in sources], "-o", str(library), "-lm"]
     result = subprocess.run(command, capture_output=True, text=True)
     if result.returncode != 0:
         raise BuildError(f"compiling {library.stem} failed ({' '.join(command)}):\n"
@@ -168,7 +181,7 @@ def build_fmu(name: str, out_dir: Path | None = None, *,
     Parameters
     ----------
     name : str
-        One of ``MODEL_NAMES``.
+        One of ``MODEL_NAMES`` (the plant) or ``CONTROLLER_NAMES``.
     out_dir : Path, optional
         Destination folder (default ``build/fmu``).
     marker_count : int
@@ -196,8 +209,9 @@ def build_fmu(name: str, out_dir: Path | None = None, *,
     BuildError
         No compiler, a compile error, or a bad model table.
     """
-    if name not in MODEL_NAMES:
-        raise BuildError(f"unknown model '{name}'; expected one of {', '.join(MODEL_NAMES)}")
+    if name not in (*MODEL_NAMES, *CONTROLLER_NAMES):
+        raise BuildError(f"unknown model '{name}'; expected one of "
+                         f"{', '.join((*MODEL_NAMES, *CONTROLLER_NAMES))}")
     if not 1 <= marker_count <= MAX_MARKER_COUNT:
         raise BuildError(f"marker_count must be in [1, {MAX_MARKER_COUNT}], got {marker_count}")
     if filename is not None and (Path(filename).name != filename or not filename.endswith(".fmu")):
@@ -209,7 +223,7 @@ def build_fmu(name: str, out_dir: Path | None = None, *,
     if start_values:
         spec = _with_start_values(spec, start_values, marker_count)
     files = _sources(name, spec, marker_count)
-    description = render_model_description(spec, marker_count, list(SOURCE_FILES),
+    description = render_model_description(spec, marker_count, _source_files(spec),
                                            f"lasersteer fmu.build (fmpy {fmpy.__version__})")
     fingerprint = _fingerprint(files, description, compiler, tuple(extra_cflags))
     fmu_path = out_dir / (filename or f"{name}.fmu")
@@ -225,7 +239,7 @@ def build_fmu(name: str, out_dir: Path | None = None, *,
         binary_dir = staging / "binaries" / fmpy.platform
         binary_dir.mkdir(parents=True)
         _compile(compiler, staging / "sources", binary_dir / f"{name}{fmpy.sharedLibraryExtension}",
-                 tuple(extra_cflags))
+                 _source_files(spec), tuple(extra_cflags))
         _pack(staging, fmu_path)
     stamp.write_text(fingerprint)
     return fmu_path

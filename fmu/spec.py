@@ -89,6 +89,9 @@ class ModelSpec:
     stop_time: float
     variables: list[Variable] = field(default_factory=list)
     uses_markers: bool = False
+    sources: tuple[str, ...] = ()          # C files of the model folder compiled after model.c
+    headers: tuple[str, ...] = ()          # headers of the model folder besides config.h
+    outputs_depend_on_inputs: bool = True  # False: no output feeds through from an input
 
     def scalar_count(self, marker_count: int) -> int:
         return sum(len(v.element_names(marker_count)) for v in self.variables)
@@ -103,12 +106,27 @@ def load_spec(path: Path) -> ModelSpec:
         if key not in model:
             raise SpecError(f"{path}: [model].{key} is missing")
     uuid.UUID(model["instantiation_token"].strip("{}"))
+    unknown = set(model) - {"identifier", "description", "instantiation_token", "default_step",
+                            "stop_time", "sources", "headers", "outputs_depend_on_inputs"}
+    if unknown:
+        raise SpecError(f"{path}: [model] has unknown keys {sorted(unknown)}")
+    files = {key: tuple(model.get(key, ())) for key in ("sources", "headers")}
+    for key, names in files.items():
+        suffix = ".c" if key == "sources" else ".h"
+        bad = [n for n in names if not isinstance(n, str) or Path(n).name != n
+               or not n.endswith(suffix) or n in ("model.c", "config.h")]
+        if bad:
+            raise SpecError(f"{path}: [model].{key} must list plain file names ending in "
+                            f"{suffix} (besides model.c and config.h), got {bad}")
     spec = ModelSpec(
         identifier=model["identifier"],
         description=model["description"],
         instantiation_token=model["instantiation_token"],
         default_step=float(model["default_step"]),
         stop_time=float(model["stop_time"]),
+        sources=files["sources"],
+        headers=files["headers"],
+        outputs_depend_on_inputs=bool(model.get("outputs_depend_on_inputs", True)),
     )
     seen_vr: dict[int, str] = {}
     for raw in data.get("variable", []):
@@ -254,6 +272,8 @@ def render_model_description(spec: ModelSpec, marker_count: int, source_files: l
     """``modelDescription.xml`` (FMI 2.0 Co-Simulation) for ``spec``."""
     scalars, outputs = _render_scalars(spec, marker_count)
     units = sorted({v.unit for v in spec.variables if v.unit})
+    # no direct feedthrough: an output depends on no input (it changes only in doStep)
+    dependencies = "" if spec.outputs_depend_on_inputs else ' dependencies=""'
     xml = [
         '<?xml version="1.0" encoding="UTF-8"?>',
         '<fmiModelDescription fmiVersion="2.0"',
@@ -288,7 +308,7 @@ def render_model_description(spec: ModelSpec, marker_count: int, source_files: l
         "  </ModelVariables>",
         "  <ModelStructure>",
         "    <Outputs>",
-        *[f'      <Unknown index="{i}"/>' for i in outputs],
+        *[f'      <Unknown index="{i}"{dependencies}/>' for i in outputs],
         "    </Outputs>",
         "    <InitialUnknowns>",
         *[f'      <Unknown index="{i}"/>' for i in outputs],

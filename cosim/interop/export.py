@@ -12,6 +12,13 @@
     DIR/parameters/*.ssv           the scenario's parameter values, one set per instance
     DIR/README.txt                 the inputs to drive, the outputs to read, the units
 
+With ``closed_loop`` the system holds the controller too (``closed_loop_system``): the
+learned-Jacobian controller as a native C FMU (``models/LearnedJacobian``, built with the
+scenario's settings and rough calibration as its start values), connected from the cameras and
+the mirror's measured tilts and to the mirror's commands, so that no input is left open and the
+system's interface is outputs only. A scenario whose controller has no FMU is refused
+(``check_closed_loop``).
+
 Why two archives: SSP 1.0 joins a system's own connectors to its components with connections
 that omit ``startElement`` or ``endElement``; FMPy's SSP runner and the fmu-manipulation-toolbox
 need them (they drive and read the system through them), while OSP libcosim 0.11 and ecos 0.7
@@ -48,15 +55,26 @@ from xml.sax.saxutils import quoteattr
 
 from fmpy import read_model_description
 
+from controllers.protocol import ControllerContext
+from controllers.registry import CONTROLLERS
+from controllers.settings import settings_from
+from cosim.interop.controller_fmu import (
+    CONTROLLER_MODEL,
+    EXPORTABLE_CONTROLLERS,
+    NOT_PORTED,
+    controller_parameters,
+)
 from cosim.run.master import Connection
 from cosim.run.plant import MODEL_OF, PLANT_ORDER, marker_count_of, plant_connections
 from cosim.run.scenario import Scenario, ScenarioError, load_scenario
-from cosim.run.scene import build_scene, check_fmu_parameters
+from cosim.run.scene import Scene, build_scene, check_fmu_parameters
 from fmu.build import MODEL_NAMES, REPO_ROOT, build_fmu, build_fmus, default_build_dir
 from fmu.spec import UNITS
 
 __all__ = [
+    "CLOSED_LOOP_OUTPUTS",
     "COMPONENTS_SUFFIX",
+    "CONTROLLER",
     "DOCS_PATH",
     "MIRROR_INPUTS",
     "PLANT_INPUTS",
@@ -66,6 +84,9 @@ __all__ = [
     "ExportResult",
     "SystemPort",
     "SystemSpec",
+    "check_closed_loop",
+    "closed_loop_system",
+    "controller_connections",
     "export_scenario",
     "plant_system",
     "port_name",
@@ -88,6 +109,10 @@ PLANT_INPUTS = tuple(("mirror", v) for v in MIRROR_INPUTS)
 PLANT_OUTPUTS = (*((cam, v) for cam in ("left", "right")
                    for v in ("spot_u", "spot_v", "spot_visible")),
                  ("mirror", "angle_a"), ("mirror", "angle_b"), ("mirror", "saturated"))
+CONTROLLER = "controller"          # the controller's instance name in a closed-loop system
+# what a user reads of the closed loop: the plant's outputs and the controller's command
+CLOSED_LOOP_OUTPUTS = (*PLANT_OUTPUTS, *((CONTROLLER, v) for v in (
+    "target_a", "target_b", "velocity_a", "velocity_b", "finished", "sigma", "frame_count")))
 COMPONENTS_SUFFIX = ".components.ssp"
 DOCS_PATH = REPO_ROOT / "docs" / "export.md"
 _SSP_KIND = {"input": "input", "output": "output", "parameter": "parameter"}
@@ -108,6 +133,7 @@ class ExportResult:
     fmus: dict[str, Path]          # by instance name (left and right may share one file)
     readme: Path
     components_ssp: Path           # no system connectors: for libcosim and ecos
+    closed_loop: bool = False      # the controller is a component (fmus["controller"])
 
 
 # --------------------------------------------------------------------------- the system
@@ -197,6 +223,37 @@ def plant_system(name: str, fmus: Mapping[str, str], variables: Mapping[str, Seq
     return SystemSpec(name, "Laser-steering plant: mirror -> target -> left and right cameras; "
                       "drive the mirror commands", components,
                       tuple(plant_connections(marker_count)), ports, step_size, stop_time)
+
+
+def controller_connections(marker_count: int) -> list[Connection]:
+    """The controller's couplings: both cameras' spots, visibility and markers and the mirror's
+    measured tilts into it, its MOV/VEL command out to the mirror."""
+    links = []
+    for camera in ("left", "right"):
+        links += [(f"{camera}.{v}", f"{CONTROLLER}.{camera}_{v}")
+                  for v in ("spot_u", "spot_v", "spot_visible")]
+        links += [(f"{camera}.marker_{i}_{c}", f"{CONTROLLER}.{camera}_marker_{i}_{c}")
+                  for i in range(1, marker_count + 1) for c in "uv"]
+    links += [(f"mirror.{v}", f"{CONTROLLER}.{v}") for v in ("angle_a", "angle_b")]
+    links += [(f"{CONTROLLER}.{v}", f"mirror.{v}") for v in MIRROR_INPUTS]
+    return [Connection(s, t) for s, t in links]
+
+
+def closed_loop_system(name: str, fmus: Mapping[str, str],
+                       variables: Mapping[str, Sequence[Var]], marker_count: int,
+                       step_size: float, stop_time: float) -> SystemSpec:
+    """The plant and its controller: no open input; the interface is outputs only.
+
+    ``fmus`` and ``variables`` are by instance name (the plant's and ``controller``).
+    """
+    plant = plant_system(name, fmus, variables, marker_count, step_size, stop_time)
+    controller = Component(CONTROLLER, fmus[CONTROLLER], tuple(variables[CONTROLLER]))
+    return SystemSpec(name, "Laser-steering closed loop: mirror -> target -> left and right "
+                      "cameras -> learned-Jacobian controller -> mirror; read the outputs",
+                      (*plant.components, controller),
+                      (*plant.connections, *controller_connections(marker_count)),
+                      tuple(SystemPort("output", e, c) for e, c in CLOSED_LOOP_OUTPUTS),
+                      step_size, stop_time)
 
 
 # ------------------------------------------------------------------------- values, XML
@@ -371,6 +428,8 @@ def _port_lines(system: SystemSpec, kind: str) -> str:
 def render_readme(scenario: Scenario, system: SystemSpec, ssp_name: str,
                   marker_count: int, baked: bool) -> str:
     """``README.txt``: what is in the folder, what to drive, what to read, the units."""
+    if any(c.name == CONTROLLER for c in system.components):
+        return _render_closed_loop_readme(scenario, system, ssp_name, marker_count, baked)
     sweep = ("The scenario's [sweep] is not exported: this is its base case.\n"
              if scenario["sweep"] else "")
     fmu_lines = "\n".join(f"  {c.name:<7} {c.fmu}" for c in system.components)
@@ -431,21 +490,89 @@ libcosim and an fmu-manipulation-toolbox container: docs/export.md in the lasers
 """
 
 
+def _render_closed_loop_readme(scenario: Scenario, system: SystemSpec, ssp_name: str,
+                               marker_count: int, baked: bool) -> str:
+    fmu_lines = "\n".join(f"  {c.name:<10} {c.fmu}" for c in system.components)
+    values = ("the plant's baked into its FMUs as start values" if baked else
+              "the plant's in parameters/<instance>.ssv (the plant FMUs keep their own\n"
+              "  defaults: apply the sets, or export with --bake-parameters)")
+    components_ssp = ssp_name.removesuffix(".ssp") + COMPONENTS_SUFFIX
+    frame_rate = scenario["cameras"]["frame_rate"]
+    return f"""lasersteer closed-loop export of scenario '{scenario.name}'
+{scenario['scenario']['description']}
+
+Files
+  {ssp_name}  SSP 1.0 archive: plant and controller, a system whose interface is
+      outputs only (below); SystemStructure.ssd, resources/*.fmu, resources/*.ssv.
+      FMPy's SSP runner, fmu-manipulation-toolbox, OMSimulator.
+  {components_ssp}  the same without system connectors: OSP libcosim and ecos.
+  OspSystemStructure.xml  the same system for OSP (libcosim, cosim): FMUs from fmu/
+  fmu/                  the FMI 2.0 Co-Simulation FMUs (linux64 binary + C sources inside)
+  parameters/           the scenario's parameter values, one SSP parameter set per instance
+Instances (FMU files)
+{fmu_lines}
+Parameter values: the controller's baked into LearnedJacobian.fmu as start values (its
+  settings, the rough calibration, the frame rate, the travel, the initial command); {values}.
+  Also in parameters/*.ssv, the SSPs and OspSystemStructure.xml. Every set is named
+  '{system.name}' (ecos: init(parameter_set='{system.name}')).
+
+System: mirror -> target -> left and right cameras -> controller -> mirror
+({len(system.connections)} component-to-component connections; markers i = 1..{marker_count}).
+Nothing is left open: there is no input to drive. Run it for the scenario's duration at its
+step ({system.step_size!r} s); the default experiment says so.
+
+The controller (learned-jacobian, a native C port of the Python controller, clean-detection
+path) computes one command per camera frame ({frame_rate!r} frames/s): at the first
+communication point at or after each frame instant, from its inputs as set there; its outputs
+show that command after that doStep and hold until the next frame. So in a Jacobi master
+(libcosim, ecos, FMPy's SSP runner) a frame's command reaches the mirror one step after the
+frame; in a Gauss-Seidel master that steps the controller first, within the same step, as in
+lasersteer's own master. controller.finished turns true at the end of the path: the command
+then holds the mirror where it is and the controller stops computing.
+
+Outputs to read (system output connectors of {ssp_name})
+{_port_lines(system, "output")}
+  and, on the components: controller.sigma_left/right, distance_*, noise_*, gain_*,
+  crossing_* (diagnostics), controller.lost_*, degenerate_*, saturated, skipped_frames,
+  noisy_frames (event counters), target.spot_x/y/z (the true spot, m).
+
+Units: SI everywhere (m, rad, s, rad/s, Hz); image coordinates in px (OpenCV: u right, v
+down). How to run it in FMPy, ecos and libcosim, and how closely each run matches lasersteer's
+own: docs/export.md in the lasersteer repository.
+"""
+
+
 # ------------------------------------------------------------------------------ FMUs
 
 _BAKED_NAMES = {"mirror": "MirrorS334.fmu", "target": "DeformableTarget.fmu",
                 "left": "PinholeCamera_left.fmu", "right": "PinholeCamera_right.fmu"}
 
 
+CONTROLLER_FILE = f"{CONTROLLER_MODEL}.fmu"
+
+
 def _write_fmus(folder: Path, fmu_paths: Mapping[str, Path],
                 parameters: Mapping[str, Mapping[str, Value]], marker_count: int,
-                bake_dir: Path | None) -> dict[str, str]:
+                bake_dir: Path | None, controller_dir: Path | None = None) -> dict[str, str]:
     """The FMU files under ``folder``; returns each instance's file name.
 
     With ``bake_dir``, each instance's FMU is built there with its parameters as start values
-    (``fmu.build`` rebuilds only what changed) and copied in.
+    (``fmu.build`` rebuilds only what changed) and copied in. With ``controller_dir`` the
+    controller FMU is built there, always with its parameters as start values.
     """
     folder.mkdir()
+    files = {}
+    if controller_dir is not None:
+        built = build_fmu(CONTROLLER_MODEL, controller_dir, marker_count=marker_count,
+                          start_values=parameters[CONTROLLER], filename=CONTROLLER_FILE)
+        shutil.copyfile(built, folder / CONTROLLER_FILE)
+        files[CONTROLLER] = CONTROLLER_FILE
+    return {**_write_plant_fmus(folder, fmu_paths, parameters, marker_count, bake_dir), **files}
+
+
+def _write_plant_fmus(folder: Path, fmu_paths: Mapping[str, Path],
+                      parameters: Mapping[str, Mapping[str, Value]], marker_count: int,
+                      bake_dir: Path | None) -> dict[str, str]:
     if bake_dir is None:
         for model in MODEL_NAMES:
             shutil.copyfile(fmu_paths[model], folder / f"{model}.fmu")
@@ -460,12 +587,55 @@ def _write_fmus(folder: Path, fmu_paths: Mapping[str, Path],
 # ------------------------------------------------------------------------------ export
 
 def _plant_parameters(scenario: Scenario,
-                      fmu_paths: Mapping[str, Path]) -> dict[str, dict[str, Value]]:
-    """The scene's parameters by instance, every one checked against its FMU."""
+                      fmu_paths: Mapping[str, Path]) -> tuple[dict[str, dict[str, Value]], Scene]:
+    """The scene's parameters by instance, every one checked against its FMU; and the scene."""
     scene = build_scene(scenario, dict(fmu_paths))  # checks [mirror] and [target]
     for name in PLANT_ORDER:
         check_fmu_parameters(name, scene.parameters[name], fmu_paths[MODEL_OF[name]])
-    return {name: dict(scene.parameters[name]) for name in PLANT_ORDER}
+    return {name: dict(scene.parameters[name]) for name in PLANT_ORDER}, scene
+
+
+def check_closed_loop(scenario: Scenario) -> None:
+    """Refuse a scenario whose closed loop the FMUs cannot run as our master does.
+
+    Raises
+    ------
+    ExportError
+        Its controller has no FMU (only ``learned-jacobian`` has), it has a loop delay, or it
+        has noisy detections with ``controller.self_calibration = true`` (not ported).
+    """
+    name = scenario["controller"]["name"]
+    if name not in EXPORTABLE_CONTROLLERS:
+        raise ExportError(
+            f"scenario '{scenario.name}' uses controller '{name}', which has no FMU: --closed-loop "
+            f"exports {', '.join(repr(c) for c in EXPORTABLE_CONTROLLERS)} only (a native C "
+            f"port, models/LearnedJacobian); add --set controller.name=learned-jacobian, or "
+            "export the plant alone (without --closed-loop)")
+    delay = scenario["scenario"]["loop_delay"]
+    if delay > 0.0:
+        raise ExportError(
+            f"scenario '{scenario.name}' has scenario.loop_delay = {delay:g} s; the closed-loop "
+            "export models no loop delay of its own (a Jacobi importer adds one step): add "
+            "--set scenario.loop_delay=0")
+    noisy = scenario["cameras"]["noise_type"] != "none" and \
+        scenario["cameras"]["noise_amplitude"] > 0.0
+    if noisy and scenario["controller"]["self_calibration"]:
+        raise ExportError(
+            f"scenario '{scenario.name}' has noisy detections (cameras.noise_type = "
+            f"'{scenario['cameras']['noise_type']}') and controller.self_calibration = true: "
+            f"{NOT_PORTED['self_calibration']}; add --set controller.self_calibration=false to "
+            "export the controller the FMU runs")
+
+
+def _controller_parameters(scenario: Scenario, scene: Scene) -> dict[str, Value]:
+    settings = dict(scenario["controller"])
+    name = settings.pop("name")
+    context = ControllerContext(
+        scene.calibration, scene.frame_period,
+        travel_limit=float(scene.parameters["mirror"].get("travel_limit", 0.026)))
+    values = controller_parameters(settings_from(CONTROLLERS[name].settings, settings),
+                                   context, scene.marker_count, scene.initial_angles)
+    return values
 
 
 def _check_out(out: Path) -> None:
@@ -515,14 +685,16 @@ def _write_ssps(staging: Path, system: SystemSpec, ssv: Mapping[str, str]) -> tu
 
 def _write_export(staging: Path, scenario: Scenario, fmu_paths: Mapping[str, Path],
                   parameters: Mapping[str, Mapping[str, Value]],
-                  bake_dir: Path | None) -> ExportResult:
-    """Every file of the export, into ``staging``."""
+                  bake_dir: Path | None, controller_dir: Path | None = None) -> ExportResult:
+    """Every file of the export, into ``staging`` (the closed loop with ``controller_dir``)."""
     markers = marker_count_of(fmu_paths["DeformableTarget"])
-    files = _write_fmus(staging / "fmu", fmu_paths, parameters, markers, bake_dir)
+    files = _write_fmus(staging / "fmu", fmu_paths, parameters, markers, bake_dir,
+                        controller_dir)
     s = scenario["scenario"]
-    system = plant_system(scenario.name, files,
-                          {n: variables_of(staging / "fmu" / files[n]) for n in PLANT_ORDER},
-                          markers, s["step_size"], s["duration"])
+    variables = {n: variables_of(staging / "fmu" / f) for n, f in files.items()}
+    make_system = plant_system if controller_dir is None else closed_loop_system
+    system = make_system(scenario.name, files, variables, markers, s["step_size"],
+                         s["duration"])
     ssv = _write_parameter_sets(staging / "parameters", system, parameters)
     ssp, components_ssp = _write_ssps(staging, system, ssv)
     osp = staging / "OspSystemStructure.xml"
@@ -530,8 +702,8 @@ def _write_export(staging: Path, scenario: Scenario, fmu_paths: Mapping[str, Pat
     readme = staging / "README.txt"
     readme.write_text(render_readme(scenario, system, ssp.name, markers, bake_dir is not None),
                       encoding="utf-8")
-    return ExportResult(staging, ssp, osp, {n: staging / "fmu" / files[n] for n in PLANT_ORDER},
-                        readme, components_ssp)
+    return ExportResult(staging, ssp, osp, {n: staging / "fmu" / f for n, f in files.items()},
+                        readme, components_ssp, controller_dir is not None)
 
 
 def _move_into_place(staging: Path, out: Path) -> None:
@@ -549,8 +721,9 @@ def _move_into_place(staging: Path, out: Path) -> None:
 
 
 def export_scenario(scenario: Scenario | str | Path, out: Path, *, bake_parameters: bool = False,
-                    fmu_dir: Path | None = None) -> ExportResult:
-    """Export ``scenario``'s plant to the folder ``out`` (FMUs, SSPs, OSP file, README).
+                    fmu_dir: Path | None = None, closed_loop: bool = False) -> ExportResult:
+    """Export ``scenario``'s plant (and with ``closed_loop`` its controller) to the folder
+    ``out`` (FMUs, SSPs, OSP file, README).
 
     Parameters
     ----------
@@ -561,8 +734,11 @@ def export_scenario(scenario: Scenario | str | Path, out: Path, *, bake_paramete
     bake_parameters : bool
         Rebuild the FMUs with the scenario's values as their start values.
     fmu_dir : Path, optional
-        Where the plant FMUs are built (default ``build/fmu``); baked FMUs are built under
-        ``<fmu_dir>/baked/<scenario>``.
+        Where the plant FMUs are built (default ``build/fmu``); baked FMUs (and the closed
+        loop's controller FMU) are built under ``<fmu_dir>/baked/<scenario>``.
+    closed_loop : bool
+        Export plant and controller: the controller FMU baked with the scenario's settings
+        and rough calibration, connected to the plant (``closed_loop_system``).
 
     Returns
     -------
@@ -573,7 +749,8 @@ def export_scenario(scenario: Scenario | str | Path, out: Path, *, bake_paramete
     ScenarioError
         The scenario has values the FMUs refuse (nothing is written).
     ExportError
-        ``out`` is a folder of something else.
+        ``out`` is a folder of something else; with ``closed_loop``, a scenario the controller
+        FMU cannot run (``check_closed_loop``).
     fmu.build.BuildError
         The FMUs do not build.
     """
@@ -584,15 +761,21 @@ def export_scenario(scenario: Scenario | str | Path, out: Path, *, bake_paramete
     if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._-]*", scenario.name):
         raise ScenarioError(f"scenario name {scenario.name!r} cannot name an .ssp file; use "
                             "letters, digits, '.', '_' and '-'")
+    if closed_loop:
+        check_closed_loop(scenario)
     fmu_paths = build_fmus(fmu_dir)
-    parameters = _plant_parameters(scenario, fmu_paths)
-    bake_dir = (Path(fmu_dir or default_build_dir()) / "baked" / scenario.name
-                if bake_parameters else None)
+    parameters, scene = _plant_parameters(scenario, fmu_paths)
+    baked = Path(fmu_dir or default_build_dir()) / "baked" / scenario.name
+    bake_dir = baked if bake_parameters else None
+    controller_dir = baked if closed_loop else None
+    if closed_loop:
+        parameters[CONTROLLER] = _controller_parameters(scenario, scene)
     out.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.partial-"))
     staging.chmod(0o755)  # mkdtemp makes it private; the export is an ordinary folder
     try:
-        written = _write_export(staging, scenario, fmu_paths, parameters, bake_dir)
+        written = _write_export(staging, scenario, fmu_paths, parameters, bake_dir,
+                                controller_dir)
         _move_into_place(staging, out)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
@@ -603,7 +786,7 @@ def export_scenario(scenario: Scenario | str | Path, out: Path, *, bake_paramete
 
     return ExportResult(out, moved(written.ssp), moved(written.osp),
                         {n: moved(p) for n, p in written.fmus.items()}, moved(written.readme),
-                        moved(written.components_ssp))
+                        moved(written.components_ssp), written.closed_loop)
 
 
 # ------------------------------------------------------------------------------- docs

@@ -15,7 +15,7 @@ import numpy as np
 
 from controllers.protocol import Command, Controller, ControllerContext, Observation
 from controllers.registry import make_controller
-from cosim.run.master import Block, CoSimulation
+from cosim.run.master import Block, CoSimulation, Scheme
 from cosim.run.metrics import (
     METRIC_KEYS,
     TRACKING_WINDOW,
@@ -107,12 +107,15 @@ def _controller(scenario: Scenario, scene: Scene) -> Controller:
 def run_closed_loop(scenario: Scenario, fmu_paths: dict[str, Path],
                     blocks: Sequence[Block] | None = None,
                     progress: Callable[[float], None] | None = None,
-                    mirror: Callable[[Scene], Block] | None = None) -> RunResult:
+                    mirror: Callable[[Scene], Block] | None = None,
+                    scheme: Scheme = "gauss-seidel") -> RunResult:
     """Run ``scenario`` in closed loop and return its series and metrics.
 
     ``blocks`` replaces the plant blocks (mirror, target, left, right, in that order); by
     default they are the FMUs. ``mirror`` makes the mirror block from the scene instead of the
-    FMU (the hardware bridge). ``progress`` is called with the simulated time (s).
+    FMU (the hardware bridge). ``progress`` is called with the simulated time (s). ``scheme``
+    is the master's (``jacobi`` steps the plant as OSP libcosim does; with
+    ``scenario.loop_delay`` = one step it is what the exported closed loop runs there).
     """
     scene = build_scene(scenario, fmu_paths)
     if blocks is None:
@@ -123,7 +126,7 @@ def run_closed_loop(scenario: Scenario, fmu_paths: dict[str, Path],
     blocks = list(blocks)
     built_markers = marker_count_of(fmu_paths["DeformableTarget"])
     master = CoSimulation(blocks, plant_connections(built_markers),
-                          scenario["scenario"]["step_size"])
+                          scenario["scenario"]["step_size"], scheme=scheme)
     try:
         return _run(scenario, scene, master, progress)
     finally:

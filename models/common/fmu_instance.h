@@ -65,8 +65,14 @@ typedef struct {
 /* One FMU state made by fmi2GetFMUstate or fmi2DeSerializeFMUstate (fmu_core.c). */
 typedef struct StateNode StateNode;
 
+/* A model whose config.h defines MODEL_CACHE keeps a ModelCache in its instance: data derived
+ * from ModelData (e.g. spline coefficients), rebuilt by the model whenever it does not match the
+ * state, never saved in an FMU state nor trusted from one. */
 typedef struct {
     ModelData d;
+#ifdef MODEL_CACHE
+    ModelCache cache;
+#endif
     Variables scratch_variables;  /* to roll back a refused tunable change (not state) */
     ModelData scratch_data;       /* to roll back a refused FMU state (not state) */
     StateNode *states;            /* the live FMU states of this instance, newest first */
