@@ -2,9 +2,8 @@
 for a scenario, and :class:`FmuController`, which runs the FMU behind the controller protocol so
 that our own master (and the tests) can step it frame by frame against the Python controller.
 
-The FMU ports the clean-detection path of ``controllers/learned_jacobian.py`` (README.md beside
-the model); the noisy regime's self-calibration is not ported, so the FMU is the Python
-controller with ``self_calibration = false`` (:data:`NOT_PORTED`).
+The FMU is a port of ``controllers/learned_jacobian.py`` with its parts, the noisy regime's
+self-calibration included (README.md beside the model); every declared setting is a parameter.
 """
 
 from __future__ import annotations
@@ -20,18 +19,11 @@ from controllers.protocol import SIDES, Command, ControllerContext, Observation
 from controllers.trifocal import RoughCalibration
 from fmu.loading import FmuBlock
 
-__all__ = ["CONTROLLER_MODEL", "EXPORTABLE_CONTROLLERS", "NOT_PORTED", "COUNTERS",
-           "FmuController", "controller_parameters"]
+__all__ = ["CONTROLLER_MODEL", "COUNTERS", "EXPORTABLE_CONTROLLERS", "FmuController",
+           "controller_parameters"]
 
 CONTROLLER_MODEL = "LearnedJacobian"
 EXPORTABLE_CONTROLLERS = ("learned-jacobian",)
-# settings of LearnedJacobianSettings the FMU does not take, and why
-NOT_PORTED = {
-    "self_calibration": "the noisy regime's self-calibrated seed (controllers/self_calibration.py)"
-                        " is not ported: the FMU seeds from the rough map there, as the Python "
-                        "controller with self_calibration = false",
-    "noisy_seed_weight": "the weight of the self-calibrated seed, which the FMU does not have",
-}
 # the FMU's event counters and the controller events they count
 COUNTERS = {"lost_left": "lost_left", "lost_right": "lost_right",
             "degenerate_left": "degenerate_left", "degenerate_right": "degenerate_right",
@@ -68,9 +60,9 @@ def controller_parameters(settings: LearnedJacobianSettings, context: Controller
                           marker_count: int,
                           initial_angles: tuple[float, float] | np.ndarray = (0.0, 0.0),
                           ) -> dict[str, Value]:
-    """The LearnedJacobian FMU's parameters: the declared settings (without :data:`NOT_PORTED`),
-    the rough calibration, the frame rate, the travel, the markers used and the initial
-    command.
+    """The LearnedJacobian FMU's parameters: every declared setting (a setting the FMU lacks
+    fails its build, by name), the rough calibration, the frame rate, the travel, the markers
+    used and the initial command.
 
     Raises
     ------
@@ -79,7 +71,7 @@ def controller_parameters(settings: LearnedJacobianSettings, context: Controller
         [0, 0, 1]).
     """
     calibration: RoughCalibration = context.calibration
-    values: dict[str, Value] = {k: v for k, v in asdict(settings).items() if k not in NOT_PORTED}
+    values: dict[str, Value] = dict(asdict(settings))
     values["frame_rate"] = 1.0 / context.frame_period
     values["travel_limit"] = float(context.travel_limit)
     values["marker_count"] = int(marker_count)

@@ -61,7 +61,6 @@ from controllers.settings import settings_from
 from cosim.interop.controller_fmu import (
     CONTROLLER_MODEL,
     EXPORTABLE_CONTROLLERS,
-    NOT_PORTED,
     controller_parameters,
 )
 from cosim.run.master import Connection
@@ -418,9 +417,11 @@ def render_osp(system: SystemSpec, parameters: Mapping[str, Mapping[str, Value]]
 
 def _port_lines(system: SystemSpec, kind: str) -> str:
     rows = []
-    for port in (p for p in system.ports if p.kind == kind):
+    ports = [p for p in system.ports if p.kind == kind]
+    width = max((len(p.name) for p in ports), default=0) + 1
+    for port in ports:
         var = system.port_var(port)
-        rows.append(f"  {port.name:<19} {port.element + '.' + port.connector:<20} "
+        rows.append(f"  {port.name:<{width}} {port.element + '.' + port.connector:<{width + 1}} "
                     f"{var.unit or var.type}")
     return "\n".join(rows)
 
@@ -512,7 +513,8 @@ Files
 Instances (FMU files)
 {fmu_lines}
 Parameter values: the controller's baked into LearnedJacobian.fmu as start values (its
-  settings, the rough calibration, the frame rate, the travel, the initial command); {values}.
+  settings, the rough calibration, the frame rate, the travel, the initial command);
+  {values}.
   Also in parameters/*.ssv, the SSPs and OspSystemStructure.xml. Every set is named
   '{system.name}' (ecos: init(parameter_set='{system.name}')).
 
@@ -521,8 +523,8 @@ System: mirror -> target -> left and right cameras -> controller -> mirror
 Nothing is left open: there is no input to drive. Run it for the scenario's duration at its
 step ({system.step_size!r} s); the default experiment says so.
 
-The controller (learned-jacobian, a native C port of the Python controller, clean-detection
-path) computes one command per camera frame ({frame_rate!r} frames/s): at the first
+The controller (learned-jacobian, a native C port of the Python controller) computes one
+command per camera frame ({frame_rate!r} frames/s): at the first
 communication point at or after each frame instant, from its inputs as set there; its outputs
 show that command after that doStep and hold until the next frame. So in a Jacobi master
 (libcosim, ecos, FMPy's SSP runner) a frame's command reaches the mirror one step after the
@@ -601,8 +603,7 @@ def check_closed_loop(scenario: Scenario) -> None:
     Raises
     ------
     ExportError
-        Its controller has no FMU (only ``learned-jacobian`` has), it has a loop delay, or it
-        has noisy detections with ``controller.self_calibration = true`` (not ported).
+        Its controller has no FMU (only ``learned-jacobian`` has), or it has a loop delay.
     """
     name = scenario["controller"]["name"]
     if name not in EXPORTABLE_CONTROLLERS:
@@ -617,14 +618,6 @@ def check_closed_loop(scenario: Scenario) -> None:
             f"scenario '{scenario.name}' has scenario.loop_delay = {delay:g} s; the closed-loop "
             "export models no loop delay of its own (a Jacobi importer adds one step): add "
             "--set scenario.loop_delay=0")
-    noisy = scenario["cameras"]["noise_type"] != "none" and \
-        scenario["cameras"]["noise_amplitude"] > 0.0
-    if noisy and scenario["controller"]["self_calibration"]:
-        raise ExportError(
-            f"scenario '{scenario.name}' has noisy detections (cameras.noise_type = "
-            f"'{scenario['cameras']['noise_type']}') and controller.self_calibration = true: "
-            f"{NOT_PORTED['self_calibration']}; add --set controller.self_calibration=false to "
-            "export the controller the FMU runs")
 
 
 def _controller_parameters(scenario: Scenario, scene: Scene) -> dict[str, Value]:

@@ -80,6 +80,28 @@ typedef struct {
     fmi2Boolean unused;
 } ImageState;
 
+/* Frames the self-calibration keeps (controllers/self_calibration.py, window = 60). */
+#define CALIBRATION_WINDOW 60
+
+/* One frame of the self-calibration: tilts, their beam, both spots and the fitted depth. */
+typedef struct {
+    fmi2Real tilts[2];              /* rad */
+    fmi2Real beam[3];               /* unit beam direction in R0 */
+    fmi2Real points[2][2];          /* per side: u, v (px); 0 when not seen */
+    fmi2Real depth;                 /* m along the beam */
+    fmi2Boolean seen[2];
+} CalibrationFrame;
+
+/* StereoBeamCalibration: the camera poses refined from the spot's stereo track. */
+typedef struct {
+    CalibrationFrame frames[CALIBRATION_WINDOW];   /* ring: the oldest at head */
+    fmi2Real params[12];            /* per camera: rotation vector (rad), centre shift (m) */
+    int head;
+    int count;
+    fmi2Boolean started;            /* refined once (30 iterations) */
+    fmi2Boolean unused;
+} SelfCalibration;
+
 /* The values shown on the diagnostic outputs; per side, left then right. */
 typedef enum {
     DIAG_SIGMA, DIAG_SIGMA_SIDE, DIAG_DISTANCE = DIAG_SIGMA_SIDE + 2,
@@ -95,6 +117,8 @@ typedef enum {
 
 typedef struct {
     ImageState image[2];
+    SelfCalibration calibration;
+    fmi2Real tilt_step[2];          /* the last command's step (rad) */
     fmi2Real diag[DIAGNOSTICS];
     fmi2Real angles[2];             /* measured tilts at the last frame (rad) */
     fmi2Real command[4];            /* target a, b (rad); velocity a, b (rad/s) */

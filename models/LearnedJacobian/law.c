@@ -5,8 +5,10 @@
 #include <math.h>
 #include <stdio.h>
 #include <string.h>
+#include "geometry.h"
 #include "law.h"
 #include "path_curve.h"
+#include "self_calibration.h"
 
 /* controllers/learned_jacobian.py */
 #define TRACKING_MARGIN_PX 10.0
@@ -25,179 +27,6 @@
 /* controllers/path.py closest(window=2.0) */
 #define CLOSEST_WINDOW 2.0
 
-/* A 3x3 matrix, row-major (a struct: C99 cannot pass const 2-D arrays cleanly). */
-typedef struct { double m[3][3]; } Mat3;
-
-/* ---- small linear algebra ---- */
-
-static Mat3 matmul3(const Mat3 *a, const Mat3 *b) {
-    Mat3 out;
-    for (int i = 0; i < 3; i++)
-        for (int j = 0; j < 3; j++) {
-            double sum = 0.0;
-            for (int k = 0; k < 3; k++) sum += a->m[i][k] * b->m[k][j];
-            out.m[i][j] = sum;
-        }
-    return out;
-}
-
-static void matvec3(const Mat3 *a, const double x[3], double out[3]) {
-    for (int i = 0; i < 3; i++)
-        out[i] = a->m[i][0] * x[0] + a->m[i][1] * x[1] + a->m[i][2] * x[2];
-}
-
-static double dot3(const double a[3], const double b[3]) {
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
-}
-
-static void cross3(const double a[3], const double b[3], double out[3]) {
-    double x = a[1] * b[2] - a[2] * b[1], y = a[2] * b[0] - a[0] * b[2],
-           z = a[0] * b[1] - a[1] * b[0];
-    out[0] = x;
-    out[1] = y;
-    out[2] = z;
-}
-
-static Mat3 skew3(const double v[3]) {
-    Mat3 out = {{{0.0, -v[2], v[1]}, {v[2], 0.0, -v[0]}, {-v[1], v[0], 0.0}}};
-    return out;
-}
-
-/* Solves a x = b for n <= 5 unknowns and 2 right-hand sides (LU with partial pivoting, as
- * LAPACK dgesv: the first largest pivot, multipliers scaled by the pivot's reciprocal). a and b
- * are overwritten; b holds x. Returns 0, or -1 for a zero pivot. */
-static int solve_lu(int n, double a[5][5], double b[5][2]) {
-    for (int k = 0; k < n; k++) {
-        int p = k;
-        for (int i = k + 1; i < n; i++)
-            if (fabs(a[i][k]) > fabs(a[p][k])) p = i;
-        if (a[p][k] == 0.0) return -1;
-        if (p != k) {
-            for (int j = 0; j < n; j++) { double t = a[k][j]; a[k][j] = a[p][j]; a[p][j] = t; }
-            for (int j = 0; j < 2; j++) { double t = b[k][j]; b[k][j] = b[p][j]; b[p][j] = t; }
-        }
-        double inverse = 1.0 / a[k][k];
-        for (int i = k + 1; i < n; i++) {
-            double l = a[i][k] * inverse;
-            for (int j = k + 1; j < n; j++) a[i][j] -= l * a[k][j];
-            for (int j = 0; j < 2; j++) b[i][j] -= l * b[k][j];
-        }
-    }
-    for (int j = 0; j < 2; j++)
-        for (int i = n - 1; i >= 0; i--) {
-            double x = b[i][j];
-            for (int m = i + 1; m < n; m++) x -= a[i][m] * b[m][j];
-            b[i][j] = x / a[i][i];
-        }
-    return 0;
-}
-
-/* ---- geometry: the rough calibration and the mirror mount ---- */
-
-/* cv2.Rodrigues of a rotation vector. */
-static Mat3 rodrigues(const double r[3]) {
-    Mat3 out;
-    double theta = sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2]);
-    if (theta < 2.220446049250313e-16) {
-        for (int i = 0; i < 3; i++)
-            for (int j = 0; j < 3; j++) out.m[i][j] = i == j ? 1.0 : 0.0;
-        return out;
-    }
-    double c = cos(theta), s = sin(theta), c1 = 1.0 - c, inverse = 1.0 / theta;
-    double x = r[0] * inverse, y = r[1] * inverse, z = r[2] * inverse;
-    double rrt[3][3] = {{x * x, x * y, x * z}, {x * y, y * y, y * z}, {x * z, y * z, z * z}};
-    double rx[3][3] = {{0.0, -z, y}, {z, 0.0, -x}, {-y, x, 0.0}};
-    for (int i = 0; i < 3; i++)
-        for (int j = 0; j < 3; j++) out.m[i][j] = c * (i == j) + c1 * rrt[i][j] + s * rx[i][j];
-    return out;
-}
-
-/* controllers/mount.py MirrorMount. */
-typedef struct {
-    Mat3 r_m;       /* mirror frame M in the world */
-    double d[3];    /* unit incoming laser */
-    Mat3 to_r0;     /* world -> R0 */
-} Mount;
-
-static void mount_normal(const Mount *m, double a, double b, double n[3], double na[3],
-                         double nb[3]) {
-    double sa = sin(a), ca = cos(a), sb = sin(b), cb = cos(b);
-    double v[3] = {sb, -sa * cb, ca * cb}, va[3] = {0.0, -ca * cb, -sa * cb},
-           vb[3] = {cb, sa * sb, -ca * sb};
-    matvec3(&m->r_m, v, n);
-    matvec3(&m->r_m, va, na);
-    matvec3(&m->r_m, vb, nb);
-}
-
-static void world_beam(const Mount *m, double a, double b, double out[3]) {
-    double n[3], na[3], nb[3];
-    mount_normal(m, a, b, n, na, nb);
-    double dm = dot3(m->d, n), beam[3];
-    for (int i = 0; i < 3; i++) beam[i] = m->d[i] - 2.0 * dm * n[i];
-    double norm = sqrt(dot3(beam, beam));
-    for (int i = 0; i < 3; i++) out[i] = beam[i] / norm;
-}
-
-/* dn/dq (3 x 2) in the world. */
-static void world_jacobian(const Mount *m, double a, double b, double out[3][2]) {
-    double n[3], na[3], nb[3];
-    mount_normal(m, a, b, n, na, nb);
-    double dm = dot3(m->d, n);
-    const double *columns[2] = {na, nb};
-    for (int q = 0; q < 2; q++) {
-        double dq = dot3(m->d, columns[q]);
-        for (int i = 0; i < 3; i++) out[i][q] = -2.0 * (dq * n[i] + dm * columns[q][i]);
-    }
-}
-
-/* MirrorMount.__post_init__; returns 0, or -1 when the mount has no tilt axis A. */
-static int mount_init(Mount *m, const double laser[3], const double rotation[3]) {
-    double angle = sqrt(dot3(rotation, rotation));
-    if (angle < 1e-300) {
-        for (int i = 0; i < 3; i++)
-            for (int j = 0; j < 3; j++) m->r_m.m[i][j] = i == j ? 1.0 : 0.0;
-    } else {
-        double k[3] = {rotation[0] / angle, rotation[1] / angle, rotation[2] / angle};
-        Mat3 kx = skew3(k), scaled;
-        double s = sin(angle), c1 = 1.0 - cos(angle);
-        for (int i = 0; i < 3; i++)
-            for (int j = 0; j < 3; j++) scaled.m[i][j] = c1 * kx.m[i][j];
-        Mat3 square = matmul3(&scaled, &kx);
-        for (int i = 0; i < 3; i++)
-            for (int j = 0; j < 3; j++)
-                m->r_m.m[i][j] = ((i == j) + s * kx.m[i][j]) + square.m[i][j];
-    }
-    double norm = sqrt(dot3(laser, laser));
-    for (int i = 0; i < 3; i++) m->d[i] = laser[i] / norm;
-    double z[3], jac[3][2], axis[3], x[3], y[3];
-    world_beam(m, 0.0, 0.0, z);
-    world_jacobian(m, 0.0, 0.0, jac);
-    double column[3] = {jac[0][0], jac[1][0], jac[2][0]};
-    cross3(z, column, axis);
-    double length = sqrt(dot3(axis, axis));
-    if (!(length > 0.0) || !isfinite(length)) return -1;
-    for (int i = 0; i < 3; i++) x[i] = axis[i] / length;
-    cross3(z, x, y);
-    for (int j = 0; j < 3; j++) {
-        m->to_r0.m[0][j] = x[j];
-        m->to_r0.m[1][j] = y[j];
-        m->to_r0.m[2][j] = z[j];
-    }
-    return 0;
-}
-
-/* MirrorMount.beam and beam_jacobian (R0) at tilts q. */
-static void mount_beam(const Mount *m, const double q[2], double beam[3], double jac[3][2]) {
-    double w[3], wj[3][2];
-    world_beam(m, q[0], q[1], w);
-    world_jacobian(m, q[0], q[1], wj);
-    matvec3(&m->to_r0, w, beam);
-    for (int i = 0; i < 3; i++)
-        for (int c = 0; c < 2; c++)
-            jac[i][c] = m->to_r0.m[i][0] * wj[0][c] + m->to_r0.m[i][1] * wj[1][c] +
-                        m->to_r0.m[i][2] * wj[2][c];
-}
-
 /* What the law derives from its parameters each frame (not state). */
 typedef struct {
     Mat3 fundamental[2];    /* 0F_i = [0t_i]x 0R_i K_i^-1 */
@@ -205,6 +34,7 @@ typedef struct {
     double period;          /* T (s) */
     double tilt_scale;      /* v0 T / working distance / 2 (rad) */
     Mount mount;
+    CalibrationModel model; /* the self-calibration's rough start (model.mount -> mount) */
 } Geometry;
 
 static void camera_of(const Variables *v, int side, double k[4], double r[3], double t[3]) {
@@ -230,10 +60,15 @@ static int geometry(const Variables *v, Geometry *g) {
         Mat3 k_inverse = {{{ix, 0.0, -k[2] * ix}, {0.0, iy, -k[3] * iy}, {0.0, 0.0, 1.0}}};
         Mat3 r = rodrigues(rv), tx = skew3(t), tr = matmul3(&tx, &r);
         g->fundamental[side] = matmul3(&tr, &k_inverse);
+        g->model.rotation[side] = r;
+        memcpy(g->model.centre[side], t, sizeof(g->model.centre[side]));
+        memcpy(g->model.k[side], k, sizeof(g->model.k[side]));
         g->mm_per_px[side] = v->working_distance * 1e3 / sqrt(k[0] * k[1]);
     }
     g->period = 1.0 / v->frame_rate;
     g->tilt_scale = v->speed * g->period / v->working_distance / 2.0;
+    g->model.mount = &g->mount;
+    g->model.working_distance = v->working_distance;
     double laser[3] = {v->mount_laser_x, v->mount_laser_y, v->mount_laser_z};
     double rotation[3] = {v->mount_rotation_x, v->mount_rotation_y, v->mount_rotation_z};
     return mount_init(&g->mount, laser, rotation);
@@ -243,6 +78,7 @@ int law_check_parameters(const Variables *v, char *error, size_t size) {
     struct { const char *name; double value; } positive[] = {
         {"speed", v->speed}, {"lateral_gain", v->lateral_gain},
         {"noisy_lateral_gain", v->noisy_lateral_gain}, {"seed_weight", v->seed_weight},
+        {"noisy_seed_weight", v->noisy_seed_weight},
         {"trend_weight", v->trend_weight}, {"working_distance", v->working_distance},
         {"left_fx", v->left_fx}, {"left_fy", v->left_fy}, {"right_fx", v->right_fx},
         {"right_fy", v->right_fy}};
@@ -528,7 +364,7 @@ static void adapt_to_noise(const Variables *v, const Geometry *g, ImageState *im
 
 /* _observe for one side; returns 0 or -1 (a singular estimate). */
 static int observe(const Variables *v, const Geometry *g, ModelInternal *s, int side,
-                   const Observation *obs, const double *moved) {
+                   const Observation *obs, const double *moved, double (*model_seed)[2]) {
     ImageState *im = &s->image[side];
     int seen = obs->visible[side];
     const double *detection = seen ? obs->spot[side] : NULL;
@@ -560,10 +396,16 @@ static int observe(const Variables *v, const Geometry *g, ModelInternal *s, int 
                                                                     : obs->spot[side];
     anchor[0] = from[0];
     anchor[1] = from[1];
-    im->estimator.seed_weight = im->measured ? v->seed_weight : START_SEED_WEIGHT;
-    double beam[3], bj[3][2], seed[2][2], latest[2][2];
-    mount_beam(&g->mount, obs->angles, beam, bj);
-    view_plane_jacobian(&g->fundamental[side], anchor, beam, bj, seed);
+    double seed[2][2], latest[2][2];
+    if (model_seed) {  /* the self-calibrated model's Jacobian replaces the rough seed */
+        im->estimator.seed_weight = v->noisy_seed_weight;
+        memcpy(seed, model_seed, sizeof(seed));
+    } else {  /* until the noise is measured, lean on the rough map: few frames, maybe noisy */
+        im->estimator.seed_weight = im->measured ? v->seed_weight : START_SEED_WEIGHT;
+        double beam[3], bj[3][2];
+        mount_beam(&g->mount, obs->angles, beam, bj);
+        view_plane_jacobian(&g->fundamental[side], anchor, beam, bj, seed);
+    }
     if (estimator_estimate(&im->estimator, im->ring, MAX_WINDOW, g->tilt_scale, v->drift, seed,
                            latest, im->jacobian, im->drift) != 0) return -1;
     if (moved) {
@@ -639,6 +481,8 @@ static void command(const Variables *v, const Geometry *g, ModelInternal *s,
     s->angles[0] = angles[0];
     s->angles[1] = angles[1];
     s->has_angles = fmi2True;
+    s->tilt_step[0] = target[0] - angles[0];
+    s->tilt_step[1] = target[1] - angles[1];
     for (int i = 0; i < 2; i++) {
         s->command[i] = target[i];
         s->command[2 + i] = fmax(fabs(target[i] - angles[i]) / g->period, 1e-9);
@@ -699,15 +543,35 @@ int law_frame(const Variables *v, ModelInternal *s, ModelCache *cache, const Obs
         cache->built[side] = 1;
         im->has_curve = fmi2True;
     }
-    if (s->image[0].noisy || s->image[1].noisy) s->counts[COUNT_NOISY]++;
     double moved_values[2], *moved = NULL;
     if (s->has_angles) {
         moved_values[0] = obs->angles[0] - s->angles[0];
         moved_values[1] = obs->angles[1] - s->angles[1];
         moved = moved_values;
     }
+    /* _model_seeds: with noisy detections, the self-calibrated model's Jacobians at the middle
+     * of the next step (the last one repeated), refined with this frame */
+    const double *spots[2] = {obs->visible[0] ? obs->spot[0] : NULL,
+                              obs->visible[1] ? obs->spot[1] : NULL};
+    double beam[3], bj[3][2], seeds[2][2][2];
+    mount_beam(&g.mount, obs->angles, beam, bj);
+    selfcal_add(&s->calibration, &g.model, obs->angles, beam, spots);
+    int noisy = s->image[0].noisy || s->image[1].noisy, seeded = 0;
+    if (noisy) s->counts[COUNT_NOISY]++;
+    if (v->self_calibration && noisy && selfcal_ready(&s->calibration)) {
+        double noise = fmax(sqrt(noise_variance(&s->image[0])),
+                            sqrt(noise_variance(&s->image[1])));
+        double at[2] = {obs->angles[0] + s->tilt_step[0] / 2, obs->angles[1] + s->tilt_step[1] / 2};
+        if (selfcal_refine(&s->calibration, &g.model, noise) != 0 ||
+            selfcal_jacobian(&s->calibration, &g.model, at, seeds[0], seeds[1]) != 0) {
+            snprintf(error, error_size, "the self-calibration's normal equations are singular or "
+                                        "not finite");
+            return -1;
+        }
+        seeded = 1;
+    }
     for (int side = 0; side < 2; side++)
-        if (observe(v, &g, s, side, obs, moved) != 0) {
+        if (observe(v, &g, s, side, obs, moved, seeded ? seeds[side] : NULL) != 0) {
             snprintf(error, error_size, "the %s image's Jacobian estimate is singular",
                      names[side]);
             return -1;

@@ -1,6 +1,5 @@
 /* The learned-Jacobian control law of one camera frame (controllers/learned_jacobian.py
- * LearnedJacobianController.step, clean-detection path, without the self-calibration of the
- * noisy regime), on the flat state of config.h. */
+ * LearnedJacobianController.step), on the flat state of config.h. */
 #ifndef LAW_H
 #define LAW_H
 

@@ -226,6 +226,22 @@ static int pristine(const ModelInternal *s) {
     return 1;
 }
 
+static const char *check_calibration(const SelfCalibration *c) {
+    if (!(c->head >= 0 && c->head < CALIBRATION_WINDOW) ||
+        !(c->count >= 0 && c->count <= CALIBRATION_WINDOW))
+        return "frame ring head or count out of range";
+    if (!flag(c->started) || c->unused != 0) return "flags must be fmi2True or fmi2False";
+    if (!finite_array(c->params, 12)) return "pose parameters must be finite";
+    for (int k = 0; k < CALIBRATION_WINDOW; k++) {
+        const CalibrationFrame *f = &c->frames[k];
+        if (!flag(f->seen[0]) || !flag(f->seen[1]) || !finite_array(f->tilts, 2) ||
+            !finite_array(f->beam, 3) || !finite_array(&f->points[0][0], 4) ||
+            !isfinite(f->depth))
+            return "frames must hold finite numbers and flags fmi2True or fmi2False";
+    }
+    return NULL;
+}
+
 fmi2Status model_check_state(ModelInstance *inst, const char *function) {
     const ModelInternal *s = &inst->d.s;
     const char *problem = NULL;
@@ -241,10 +257,15 @@ fmi2Status model_check_state(ModelInstance *inst, const char *function) {
         if (problem) snprintf(where, sizeof(where), "%s image: ", SIDE_NAMES[side]);
     }
     if (!problem) {
+        problem = check_calibration(&s->calibration);
+        if (problem) snprintf(where, sizeof(where), "self-calibration: ");
+    }
+    if (!problem) {
         if (!flag(s->has_angles) || !flag(s->started) || !flag(s->finished) || s->unused != 0 ||
             (s->finished && !s->started))
             problem = "flags must be fmi2True or fmi2False (finished only once started)";
         else if (!finite_array(s->angles, 2) || !finite_array(s->command, 4) ||
+                 !finite_array(s->tilt_step, 2) ||
                  !finite_array(s->diag, DIAGNOSTICS) || !isfinite(s->last_step_start))
             problem = "tilts, command and diagnostics must be finite";
         else if (s->command[2] < 0.0 || s->command[3] < 0.0)
