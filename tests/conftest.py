@@ -1,4 +1,5 @@
-"""Shared fixtures: the plant FMUs, built once per test session from models/."""
+"""Shared fixtures: the plant FMUs and the controller FMU, built once per test session from
+models/."""
 
 from __future__ import annotations
 
@@ -27,6 +28,12 @@ def target_fmu(fmu_dir: Path) -> Path:
 @pytest.fixture(scope="session")
 def camera_fmu(fmu_dir: Path) -> Path:
     return build_fmu("PinholeCamera", fmu_dir)
+
+
+@pytest.fixture(scope="session")
+def controller_fmu(fmu_dir: Path) -> Path:
+    """The LearnedJacobian controller FMU (64 markers, default start values), beside the plant."""
+    return build_fmu("LearnedJacobian", fmu_dir)
 
 
 @pytest.fixture(scope="session")

@@ -1,4 +1,5 @@
-"""A bounded FMI 2.0 fuzzer for the plant FMUs, on their raw binaries through ctypes.
+"""A bounded FMI 2.0 fuzzer for the plant and controller FMUs, on their raw binaries through
+ctypes.
 
 Each trial is one seeded, random sequence of FMI calls on one model: call sequences in any order,
 extreme values (NaN, inf, huge, tiny, negative, denormal, out of range) for parameters and inputs,
@@ -35,7 +36,7 @@ import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
-MODELS = ("MirrorS334", "DeformableTarget", "PinholeCamera")
+MODELS = ("MirrorS334", "DeformableTarget", "PinholeCamera", "LearnedJacobian")
 OK, WARNING, DISCARD, ERROR, FATAL = range(5)
 HEADER_SIZE = 48  # StateHeader: magic, size, token[40]
 INT_MIN, INT_MAX = -(2**31), 2**31 - 1
@@ -80,7 +81,8 @@ def load_model(fmu: Path, into: Path) -> Model:
                              sv.get("causality"), sv.get("variability"), bound["min"],
                              bound["max"]))
     name = root.find("CoSimulation").get("modelIdentifier")
-    markers = sum(1 for v in variables if v.name.startswith("marker_") and v.name.endswith("_x"))
+    markers = sum(1 for v in variables if v.name.startswith("marker_") and v.name.endswith("_x")
+                  or v.name.startswith("left_marker_") and v.name.endswith("_u"))
     return Model(name, root.get("guid"), variables, into / "binaries" / "linux64" / f"{name}.so",
                  markers)
 
@@ -102,6 +104,8 @@ def _internal_fields(model: Model) -> list[tuple[str, str, int]]:
         return fields + [("head", "i", 1), ("filled", "i", 1), ("wrapped", "i", 1)]
     if model.name == "DeformableTarget":
         return [("unused", "d", 1)]
+    if model.name == "LearnedJacobian":
+        return _controller_fields(n)
     fields = []
     for k in range(17):  # FRAME_RING
         fields += [(f"frames[{k}].time", "d", 1), (f"frames[{k}].spot_u", "d", 1),
@@ -110,6 +114,46 @@ def _internal_fields(model: Model) -> list[tuple[str, str, int]]:
                    (f"frames[{k}].markers_in_view", "i", 1),
                    (f"frames[{k}].marker_u", "d", n), (f"frames[{k}].marker_v", "d", n)]
     return fields + [("frames_taken", "q", 1), ("rng", "Q", 4)]
+
+
+def _estimator_fields(prefix: str) -> list[tuple[str, str, int]]:
+    return [(f"{prefix}.seed_weight", "d", 1), (f"{prefix}.trend_weight", "d", 1),
+            (f"{prefix}.head", "i", 1), (f"{prefix}.count", "i", 1), (f"{prefix}.window", "i", 1),
+            (f"{prefix}.trend", "i", 1)]
+
+
+def _window_fields(prefix: str, count: int) -> list[tuple[str, str, int]]:
+    fields = []
+    for k in range(count):
+        fields += [(f"{prefix}[{k}].u", "d", 2), (f"{prefix}[{k}].dp", "d", 2),
+                   (f"{prefix}[{k}].valid", "i", 1), (f"{prefix}[{k}].unused", "i", 1)]
+    return fields
+
+
+def _controller_fields(n: int) -> list[tuple[str, str, int]]:
+    """LearnedJacobian's ModelInternal (models/LearnedJacobian/config.h)."""
+    fields = []
+    for side in range(2):
+        p = f"image[{side}]"
+        fields += _estimator_fields(f"{p}.estimator") + _estimator_fields(f"{p}.probe")
+        fields += _window_fields(f"{p}.ring", 2000) + _window_fields(f"{p}.probe_ring", 8)
+        fields += [(f"{p}.{name}", "d", count) for name, count in (
+            ("lag_product", 1), ("square", 1), ("previous_residual", 2), ("position", 2),
+            ("variance", 1), ("detection", 2), ("sigma", 1), ("jacobian", 4), ("drift", 2),
+            ("gain", 1), ("lateral_gain", 1), ("markers", 2 * n))]
+        fields += [(f"{p}.{name}", "i", 1) for name in (
+            "noise_count", "has_previous_residual", "has_position", "has_detection", "noisy",
+            "measured", "has_curve", "unused")]
+    for k in range(60):  # CALIBRATION_WINDOW
+        p = f"calibration.frames[{k}]"
+        fields += [(f"{p}.tilts", "d", 2), (f"{p}.beam", "d", 3), (f"{p}.points", "d", 4),
+                   (f"{p}.depth", "d", 1), (f"{p}.seen", "i", 2)]
+    fields += [("calibration.params", "d", 12), ("calibration.head", "i", 1),
+               ("calibration.count", "i", 1), ("calibration.started", "i", 1),
+               ("calibration.unused", "i", 1)]
+    fields += [("tilt_step", "d", 2), ("diag", "d", 15), ("angles", "d", 2), ("command", "d", 4),
+               ("last_step_start", "d", 1), ("frames_passed", "q", 1), ("counts", "i", 8)]
+    return fields + [(name, "i", 1) for name in ("has_angles", "started", "finished", "unused")]
 
 
 def state_fields(model: Model) -> tuple[dict[str, tuple[int, str]], int]:
@@ -280,6 +324,20 @@ def int_value(rng: random.Random, var: Var) -> int:
 # -------------------------------------------------------------------------- one trial
 
 
+_GROUPS: dict[str, list[list[str]]] = {}
+
+
+def field_groups(model_name: str, fields: dict[str, tuple[int, str]]) -> list[list[str]]:
+    """The state's fields grouped by name without indices (s.commands[3].time ->
+    s.commands[].time); computed once per model (before the trials fork)."""
+    if model_name not in _GROUPS:
+        groups: dict[str, list[str]] = {}
+        for name in fields:
+            groups.setdefault(re.sub(r"\[\d+\]", "[]", name), []).append(name)
+        _GROUPS[model_name] = list(groups.values())
+    return _GROUPS[model_name]
+
+
 class TrialError(Exception):
     """A trial broke a promise (NaN after fmi2OK, an error without a message)."""
 
@@ -290,10 +348,7 @@ class Trial:
         self.lib, self.model, self.rng, self.fields = lib, model, rng, fields
         self.inst = Instance(lib, model)
         self.others = others
-        groups: dict[str, list[str]] = {}
-        for name in fields:  # e.g. s.commands[3].time -> s.commands[].time
-            groups.setdefault(re.sub(r"\[\d+\]", "[]", name), []).append(name)
-        self.groups = list(groups.values())
+        self.groups = field_groups(model.name, fields)
         self.stats: dict[str, list[int]] = {}
         self.states: list[ctypes.c_void_p] = []
         self.good: list[ctypes.c_void_p] = []  # those taken after a step completed
@@ -660,6 +715,7 @@ def main() -> None:
             lib = bind(model.library)
             fields, size = state_fields(model)
             check_layout(lib, model, size)
+            field_groups(name, fields)
             fmus[name] = (lib, model, fields)
         counts = {"ok": 0, "crash": 0, "hang": 0, "fail": 0}
         problems, stats = [], {}

@@ -341,15 +341,18 @@ def test_import_refuses_what_it_cannot_run(exported, tmp_path: Path) -> None:
 
 # ------------------------------------------------------------------------- docs, CLI
 
-def test_docs_are_generated_from_the_model_descriptions(fmu_paths: dict) -> None:
-    text = render_export_docs(fmu_paths)
+def test_docs_are_generated_from_the_model_descriptions(fmu_paths: dict,
+                                                        controller_fmu: Path) -> None:
+    text = render_export_docs({**fmu_paths, "LearnedJacobian": controller_fmu})
     assert DOCS_PATH.read_text() == text, (
         "docs/export.md is stale: run python -c 'from cosim.interop.export import "
         "write_export_docs; write_export_docs()'")
-    for model in ("MirrorS334", "DeformableTarget", "PinholeCamera"):
-        for v in read_model_description(str(fmu_paths[model])).modelVariables:
+    paths = {**fmu_paths, "LearnedJacobian": controller_fmu}
+    for model in ("MirrorS334", "DeformableTarget", "PinholeCamera", "LearnedJacobian"):
+        for v in read_model_description(str(paths[model])).modelVariables:
             if v.causality in ("input", "output", "parameter"):
-                assert f"`{re.sub(r'^marker_[0-9]+_', 'marker_<i>_', v.name)}`" in text
+                grouped = re.sub(r"^((?:left_|right_)?)marker_[0-9]+_", r"\1marker_<i>_", v.name)
+                assert f"`{grouped}`" in text
 
 
 def lasersteer(*args: str) -> subprocess.CompletedProcess:

@@ -1,4 +1,5 @@
-"""The bounded FMI fuzz (tests/fmi_fuzz_driver.py) on the built FMUs, and again on a build with
+"""The bounded FMI fuzz (tests/fmi_fuzz_driver.py) on the built FMUs (the plant's and the
+controller's), and again on a build with
 AddressSanitizer and UndefinedBehaviorSanitizer: no crash, no hang, no NaN after fmi2OK, no
 error without a message, and no sanitizer report."""
 
@@ -12,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from fmu.build import SANITIZER_CFLAGS, build_fmus, find_compiler
+from fmu.build import SANITIZER_CFLAGS, build_fmu, build_fmus, find_compiler
 
 DRIVER = Path(__file__).with_name("fmi_fuzz_driver.py")
 SANITIZER_REPORTS = ("ERROR: AddressSanitizer", "runtime error:", "ERROR: LeakSanitizer",
@@ -42,9 +43,10 @@ def assert_clean(summary: dict) -> None:
         assert statuses[function]["ok"] > 0 and statuses[function]["error"] > 0, function
 
 
-def test_fmi_fuzz(fmu_paths: dict[str, Path]) -> None:
-    """40 seeded trials per model (120 in all, about 40 calls each), each in a forked child."""
+def test_fmi_fuzz(fmu_paths: dict[str, Path], controller_fmu: Path) -> None:
+    """40 seeded trials per model (160 in all, about 40 calls each), each in a forked child."""
     fmu_dir = next(iter(fmu_paths.values())).parent
+    assert controller_fmu.parent == fmu_dir
     summary, _ = run_fuzz(fmu_dir, trials=40, seed=11)
     assert_clean(summary)
 
@@ -68,6 +70,7 @@ def sanitizer_fmu_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
                     "install gcc's sanitizer runtime (libasan8 on Debian 12) for this job")
     out = tmp_path_factory.mktemp("fmu-sanitized")
     build_fmus(out, extra_cflags=SANITIZER_CFLAGS)
+    build_fmu("LearnedJacobian", out, extra_cflags=SANITIZER_CFLAGS)
     return out
 
 

@@ -14,15 +14,19 @@ from xml.sax.saxutils import escape
 from fmpy import read_model_description
 
 from cosim.interop import export_snippets as snippets
+from cosim.interop.controller_fmu import CONTROLLER_MODEL
 from cosim.interop.export import (
+    CLOSED_LOOP_OUTPUTS,
     COMPONENTS_SUFFIX,
+    CONTROLLER,
     DOCS_PATH,
     PLANT_INPUTS,
     PLANT_OUTPUTS,
+    controller_connections,
     port_name,
 )
 from cosim.run.plant import MODEL_OF, PLANT_ORDER, marker_count_of, plant_connections
-from fmu.build import MODEL_NAMES, REPO_ROOT, build_fmus
+from fmu.build import MODEL_NAMES, REPO_ROOT, build_fmu, build_fmus
 
 __all__ = ["TESTED_TOOLS", "render_export_docs", "tool_versions", "write_export_docs"]
 
@@ -47,6 +51,33 @@ TESTED_TOOLS = (
 )
 
 
+# the closed loop: (tool, what runs, the oracle, agreement) as tests/test_closed_loop_export.py
+# and tests/test_controller_fmu.py hold it (bound; measured)
+CLOSED_LOOP_AGREEMENT = (
+    ("OSP libcosim", "`<scenario>.components.ssp` and `OspSystemStructure.xml`",
+     "our master, `scheme=\"jacobi\"`, `loop_delay` = one step",
+     "mirror angles within 1e-11 rad (measured 1.8e-13 on paper-static-helix, 1.3e-12 on "
+     "paper-deformable), spots within 1e-8 px (1.1e-10, 8e-10), the same commands and "
+     "finishing frame; both scenes to the end of the path"),
+    ("ecos", "`<scenario>.components.ssp`", "the same",
+     "the same bounds (measured 3.9e-13 and 1.5e-12 rad, 3.6e-10 and 1.3e-9 px), both scenes "
+     "to the end of the path"),
+    ("FMPy `simulate_ssp`", "`<scenario>.ssp`",
+     "the same, the Python controller holding its first frame (above)",
+     "the same bounds (measured 1.9e-13 rad, 1.9e-10 px), the mirror from step 1 and the "
+     "cameras from their first new frame on; paper-static-helix to the end of the path, "
+     "paper-deformable's first 25 frames (FMPy's Python loop takes 7 ms a step)"),
+    ("our master with the FMU as its controller", "Gauss-Seidel, as `lasersteer run`",
+     "the Python controller's run",
+     "mirror angles within 1e-11 rad (measured 9e-14 on paper-static-helix, 2.2e-12 on "
+     "paper-deformable)"),
+    ("the FMU fed the Python controller's observations", "frame by frame",
+     "the Python controller's commands",
+     "within 1e-9 of the typical tilt step (measured 1.2e-13 rad), 1e-8 in the noisy regime "
+     "with the self-calibration (8e-12 rad); events and finishing frame identical"),
+)
+
+
 def tool_versions(pyproject: Path | None = None) -> dict[str, str]:
     """The versions pinned (``name==version``) in the ``test`` extras of ``pyproject.toml``."""
     with open(pyproject or REPO_ROOT / "pyproject.toml", "rb") as f:
@@ -58,8 +89,9 @@ def tool_versions(pyproject: Path | None = None) -> dict[str, str]:
 # --------------------------------------------------------------------------- tables
 
 def _group(name: str) -> str:
-    """``marker_17_x`` -> ``marker_<i>_x``: one row per array."""
-    return re.sub(r"^marker_\d+_", "marker_<i>_", name)
+    """``marker_17_x`` -> ``marker_<i>_x`` (``left_marker_17_u`` -> ``left_marker_<i>_u``): one
+    row per array."""
+    return re.sub(r"^((?:left_|right_)?)marker_\d+_", r"\1marker_<i>_", name)
 
 
 def _table(fmu: Path, causality: str, marker_count: int) -> list[str]:
@@ -84,8 +116,9 @@ def _fmu_section(model: str, fmu: Path, marker_count: int) -> list[str]:
     md = read_model_description(str(fmu))
     lines = [f"### {model}", "", md.description or "", "",
              f"Default experiment: step {md.defaultExperiment.stepSize} s, stop "
-             f"{md.defaultExperiment.stopTime} s. Instances in the plant: "
-             f"{', '.join(n for n in PLANT_ORDER if MODEL_OF[n] == model)}.", ""]
+             f"{md.defaultExperiment.stopTime} s. Instances: "
+             f"{', '.join(n for n in PLANT_ORDER if MODEL_OF[n] == model) or CONTROLLER} "
+             f"({'the closed loop' if model == CONTROLLER_MODEL else 'the plant'}).", ""]
     for causality, title in (("input", "Inputs"), ("output", "Outputs"),
                              ("parameter", "Parameters")):
         lines += [f"#### {title}", "", *_table(fmu, causality, marker_count), ""]
@@ -102,6 +135,25 @@ def _interface_table(fmu_paths: Mapping[str, Path]) -> list[str]:
             v = variables[MODEL_OF[element]][connector]
             rows.append(f"| `{port_name(element, connector)}` | {kind} | "
                         f"`{element}.{connector}` | {v.type} | {v.unit or ''} |")
+    return rows
+
+
+def _closed_loop_interface(fmu_paths: Mapping[str, Path], controller: Path) -> list[str]:
+    variables = {m: {v.name: v for v in read_model_description(str(p)).modelVariables}
+                 for m, p in {**fmu_paths, CONTROLLER_MODEL: controller}.items()}
+    models = {**MODEL_OF, CONTROLLER: CONTROLLER_MODEL}
+    rows = ["| system connector | component connector | type | unit |", "|---|---|---|---|"]
+    for element, connector in CLOSED_LOOP_OUTPUTS:
+        v = variables[models[element]][connector]
+        rows.append(f"| `{port_name(element, connector)}` | `{element}.{connector}` | {v.type} | "
+                    f"{v.unit or ''} |")
+    return rows
+
+
+def _closed_loop_table() -> list[str]:
+    rows = ["| tool | what runs | oracle | agreement |", "|---|---|---|---|"]
+    rows += [f"| {tool} | {what} | {oracle} | {agreement} |"
+             for tool, what, oracle, agreement in CLOSED_LOOP_AGREEMENT]
     return rows
 
 
@@ -122,7 +174,7 @@ def _code(snippet) -> list[str]:
 
 # ----------------------------------------------------------------------------- text
 
-_HEAD = """# Exporting the plant to other tools
+_HEAD = """# Exporting the plant, and the closed loop, to other tools
 
 <!-- Generated by cosim.interop.export_docs from the FMUs' model descriptions,
 cosim.interop.export_snippets and the versions pinned in pyproject.toml; do not edit by hand: run
@@ -130,10 +182,11 @@ cosim.interop.export_snippets and the versions pinned in pyproject.toml; do not 
 A test checks that this file matches them; the tests run every snippet below. -->
 
 ```
-lasersteer export <scenario> --out DIR [--bake-parameters] [--set SECTION.KEY=VALUE ...]
+lasersteer export <scenario> --out DIR [--closed-loop] [--bake-parameters] [--set KEY=VALUE ...]
 ```
 
-writes, for one scenario:
+writes, for one scenario (with `--closed-loop`, the controller too: [the closed
+loop](#the-closed-loop-plant-and-controller)):
 
 | file | what |
 |---|---|
@@ -239,6 +292,78 @@ _LIBCOSIM = """
 
 """
 
+_CLOSED_LOOP = """
+## The closed loop: plant and controller
+
+```
+lasersteer export <scenario> --closed-loop --out DIR [--bake-parameters] [--set KEY=VALUE ...]
+```
+
+adds the controller to the system: `DIR/fmu/{controller}.fmu`, the `learned-jacobian`
+controller as a native C FMU (FMI 2.0 Co-Simulation, `models/{controller}`: a port of
+`controllers/learned_jacobian.py` with its path curve, Jacobian estimators, noise measurement
+and schedule, spot filter and self-calibration; nothing of Python is needed to load it, and
+its C sources are inside, so it rebuilds on any platform), built with the scenario's settings
+and rough calibration as its start values, and {connections} more connections: both cameras'
+spots, visibility and markers and the mirror's measured tilts into it, its `MOV`/`VEL` command
+out to the mirror's four inputs. Nothing is left open: the system's interface is outputs only.
+Both archives, the OSP file, `parameters/controller.ssv` and `README.txt` are written as for
+the plant. A scenario whose controller has no FMU (`paper`) or that has a
+`scenario.loop_delay` is refused with the reason, and nothing is written.
+
+{interface}
+
+The controller computes one command per camera frame: at the first communication point at or
+after each frame instant, from its inputs as set there; its outputs show it after that doStep
+and hold until the next frame (no direct feedthrough: its outputs declare no dependencies).
+`controller.finished` turns true at the end of the path; the command then holds the mirror
+where it is. So the closed loop runs differently in the two kinds of master:
+
+- Jacobi masters (libcosim, ecos, FMPy's SSP runner) read every input from the previous
+  communication point: the cameras show the spot two steps late (mirror -> target -> camera)
+  and a frame's command reaches the mirror one step after the frame. Our master runs exactly
+  that loop with `run_closed_loop(..., scheme="jacobi")` and `scenario.loop_delay` = one step;
+  it is not our default run: on paper-static-helix its e_w is 0.063 mm RMS against 0.0014 mm
+  (both complete the path).
+- Gauss-Seidel masters that step the controller before the mirror run our default loop, as
+  `lasersteer run` does (tested with our own master stepping the FMU; OMSimulator, Simulink and
+  Dymola order FMUs by their dependencies, not run here).
+- FMPy's SSP runner starts every connector at 0 and sets no value during initialization: in
+  its first step the mirror gets target 0 and the controller sees no markers, so it skips that
+  frame (`controller.skipped_frames` = 1) and starts at frame 1, the mirror at its initial
+  command from step 1 on.
+
+What the tests hold (`tests/test_closed_loop_export.py`, `tests/test_controller_fmu.py`):
+
+{agreement}
+
+Why not bit for bit: the plant FMUs are the same binaries, but the controller is C where the
+Python controller is numpy and OpenBLAS, which sum and fuse (FMA) in their own orders; the
+last bits of a command differ (1e-13 rad) and the loop carries them. In the noisy regime the
+self-calibration's finite differences amplify them to 1e-9 of the seed.
+
+### FMPy: the closed loop
+
+"""
+
+_CLOSED_ECOS = """
+### ecos: the closed loop
+
+"""
+
+_CLOSED_LIBCOSIM = """
+### OSP libcosim: the closed loop
+
+"""
+
+_CLOSED_OTHERS = """
+In OMSimulator, `oms_importFile("DIR/<scenario>.ssp")` and `oms_simulate` run it with no input
+to set (set the fixed step to the scenario's). In Simulink or Dymola, import the five FMUs and
+wire them as the SSD lists (the controller's 268 connections included); with a fixed-step
+solver at the scenario's step the loop is that of our default master.
+
+"""
+
 _TAIL = """
 libcosim's solver is Jacobi: every input is read from the previous communication point; the
 step size comes from the SSD's annotation (or `from_ssp_file(path, step_size_ns)`). The cosim
@@ -282,9 +407,19 @@ dimensionless.
 """
 
 
+def _closed_code(snippet) -> list[str]:
+    text = snippets.render(snippet, folder="DIR", scenario=DOCS_SCENARIO, stop=DOCS_STOP,
+                           step=DOCS_STEP)
+    return ["```python", *text.rstrip("\n").split("\n"), "```"]
+
+
 def render_export_docs(fmu_paths: Mapping[str, Path] | None = None) -> str:
-    """The text of ``docs/export.md``, generated from the FMUs' model descriptions."""
-    fmu_paths = fmu_paths or build_fmus()
+    """The text of ``docs/export.md``, generated from the FMUs' model descriptions (the plant's,
+    and the controller's, built beside them when ``fmu_paths`` lacks it)."""
+    fmu_paths = dict(fmu_paths or build_fmus())
+    controller = fmu_paths.pop(CONTROLLER_MODEL, None) or build_fmu(
+        CONTROLLER_MODEL, fmu_paths["MirrorS334"].parent,
+        marker_count=marker_count_of(fmu_paths["DeformableTarget"]))
     markers = marker_count_of(fmu_paths["DeformableTarget"])
     commands = snippets.COMMANDS.template.rstrip("\n")
     head = _HEAD.format(connections=len(plant_connections(markers)), markers=markers,
@@ -295,9 +430,19 @@ def render_export_docs(fmu_paths: Mapping[str, Path] | None = None) -> str:
              _CONTAINER.format(scenario=DOCS_SCENARIO, step=DOCS_STEP).rstrip("\n"), "",
              *_code(snippets.CONTAINER), _ECOS.rstrip("\n"), "", *_code(snippets.ECOS),
              _LIBCOSIM.rstrip("\n"), "", *_code(snippets.LIBCOSIM),
-             _TAIL.format(markers=markers)]
+             _TAIL.format(markers=markers).rstrip("\n").rsplit("\n## The FMUs", 1)[0].rstrip(),
+             _CLOSED_LOOP.format(controller=CONTROLLER_MODEL,
+                                 connections=len(controller_connections(markers)),
+                                 interface="\n".join(_closed_loop_interface(fmu_paths,
+                                                                            controller)),
+                                 agreement="\n".join(_closed_loop_table())).rstrip("\n"), "",
+             *_closed_code(snippets.CLOSED_FMPY), _CLOSED_ECOS.rstrip("\n"), "",
+             *_closed_code(snippets.CLOSED_ECOS), _CLOSED_LIBCOSIM.rstrip("\n"), "",
+             *_closed_code(snippets.CLOSED_LIBCOSIM), _CLOSED_OTHERS.rstrip("\n"), "",
+             "## The FMUs" + _TAIL.format(markers=markers).rsplit("\n## The FMUs", 1)[1]]
     for model in MODEL_NAMES:
         lines += _fmu_section(model, fmu_paths[model], markers)
+    lines += _fmu_section(CONTROLLER_MODEL, controller, markers)
     return "\n".join(lines).rstrip() + "\n"
 
 

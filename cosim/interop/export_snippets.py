@@ -6,16 +6,19 @@ the placeholders a reader replaces (``DIR``, the scenario's real stop time and s
 (``tests/test_ssp_tools.py``) run the very same text on a real export and compare the outputs
 with our own master, so the docs cannot drift from what works.
 
-Every snippet drives the mirror with ``command(t)`` from ``COMMANDS`` and leaves its outputs in
-``rows`` (ecos, libcosim: ``[time, *REALS, *FLAGS]`` after each step) or ``result`` (FMPy: a
-structured array with a column per connector).
+Every plant snippet drives the mirror with ``command(t)`` from ``COMMANDS`` and leaves its
+outputs in ``rows`` (ecos, libcosim: ``[time, *REALS, *FLAGS]`` after each step) or ``result``
+(FMPy: a structured array with a column per connector). The closed-loop snippets
+(``CLOSED_SNIPPETS``, a ``--closed-loop`` export) drive nothing: they run the system and leave
+``rows`` (``[time, *CLOSED_REALS, finished, frame_count]`` after each step) or ``result``.
 """
 
 from __future__ import annotations
 
 from string import Template
 
-__all__ = ["COMMANDS", "CONTAINER", "ECOS", "FLAGS", "FMPY_SSP", "LIBCOSIM", "REALS", "SNIPPETS"]
+__all__ = ["CLOSED_ECOS", "CLOSED_FMPY", "CLOSED_LIBCOSIM", "CLOSED_REALS", "CLOSED_SNIPPETS",
+           "COMMANDS", "CONTAINER", "ECOS", "FLAGS", "FMPY_SSP", "LIBCOSIM", "REALS", "SNIPPETS"]
 
 # what the snippets read, as (instance, variable); the SSP's system outputs are port names
 REALS = (("left", "spot_u"), ("left", "spot_v"), ("right", "spot_u"), ("right", "spot_v"),
@@ -127,6 +130,79 @@ print(rows[-1])
 ''')
 
 SNIPPETS = {"fmpy": FMPY_SSP, "container": CONTAINER, "ecos": ECOS, "libcosim": LIBCOSIM}
+
+# ---- the closed loop (lasersteer export <scenario> --closed-loop): nothing to drive
+
+# what the closed-loop snippets read, as (instance, variable), then finished and frame_count
+CLOSED_REALS = (("mirror", "angle_a"), ("mirror", "angle_b"), ("left", "spot_u"),
+                ("left", "spot_v"), ("right", "spot_u"), ("right", "spot_v"),
+                ("controller", "target_a"), ("controller", "target_b"))
+
+CLOSED_FMPY = Template('''\
+from fmpy.ssp.simulation import simulate_ssp
+from fmpy.ssp.ssd import Parameter, ParameterSet, read_ssd
+
+ssp = "$dir/$scenario.ssp"
+# FMPy's runner applies no parameter binding of the SSD, only `parameter_set`: build it
+parameters = ParameterSet(parameters=[
+    Parameter(name=f"{c.name}.{p.name}", type=p.type,
+              value=p.value in ("true", "1") if p.type == "Boolean" else p.value)
+    for c in read_ssd(ssp).system.elements for b in c.parameterBindings
+    for s in b.parameterValues for p in s.parameters])
+result = simulate_ssp(ssp, stop_time=$stop, step_size=$step, parameter_set=parameters)
+# one row per step, taken after it: row k holds the outputs at time[k] + step_size
+done = result["controller_finished"]
+print(result["time"][-1], result["controller_frame_count"][-1], done.any(),
+      result["mirror_angle_a"][-1], result["left_spot_u"][-1])
+''')
+
+CLOSED_ECOS = Template('''\
+from ecospy import EcosLib, EcosSimulation
+
+EcosLib.set_log_level("warn")
+reals = ["mirror::angle_a", "mirror::angle_b", "left::spot_u", "left::spot_v", "right::spot_u",
+         "right::spot_v", "controller::target_a", "controller::target_b"]
+rows = []
+with EcosSimulation(ssp_path="$dir/$scenario.components.ssp", step_size=$step) as sim:
+    sim.init(parameter_set="$scenario")  # ecos applies a parameter set only when named
+    for k in range(round($stop / $step)):
+        sim.step()
+        rows.append([sim.get_time(), *(sim.get_real(v) for v in reals),
+                     sim.get_bool("controller::finished"),
+                     sim.get_integer("controller::frame_count")])
+    sim.terminate()
+print(rows[-1])
+''')
+
+CLOSED_LIBCOSIM = Template('''\
+from libcosimpy.CosimExecution import CosimExecution
+from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+from libcosimpy.CosimObserver import CosimObserver
+
+log_output_level(CosimLogLevel.WARNING)  # else every FMU call is logged (trace level)
+execution = CosimExecution.from_ssp_file("$dir/$scenario.components.ssp")  # step: the SSD's
+# or: CosimExecution.from_osp_config_file("$dir/OspSystemStructure.xml")
+index = {n: execution.slave_index_from_instance_name(n)
+         for n in ("mirror", "left", "right", "controller")}
+refs = {n: {v.name.decode(): v.reference for v in execution.slave_variables(i)}
+        for n, i in index.items()}
+observer = CosimObserver.create_last_value()
+execution.add_observer(observer)
+reals = [("mirror", "angle_a"), ("mirror", "angle_b"), ("left", "spot_u"), ("left", "spot_v"),
+         ("right", "spot_u"), ("right", "spot_v"), ("controller", "target_a"),
+         ("controller", "target_b")]
+controller = index["controller"]
+rows = []
+for k in range(round($stop / $step)):
+    execution.step()
+    rows.append([execution.status().current_time * 1e-9,
+                 *(observer.last_real_values(index[c], [refs[c][v]])[0] for c, v in reals),
+                 observer.last_boolean_values(controller, [refs["controller"]["finished"]])[0],
+                 observer.last_integer_values(controller, [refs["controller"]["frame_count"]])[0]])
+print(rows[-1])
+''')
+
+CLOSED_SNIPPETS = {"fmpy": CLOSED_FMPY, "ecos": CLOSED_ECOS, "libcosim": CLOSED_LIBCOSIM}
 
 
 def render(snippet: Template, *, folder: str, scenario: str, stop: float, step: float,

@@ -20,16 +20,20 @@ static double frame_instant(const ModelInstance *inst, int64_t k) {
     return inst->d.start_time + (double)k / inst->d.v.frame_rate;
 }
 
-/* The frame instants at or before t (within the tolerance): 0 .. count - 1. */
+/* The number of frame instants at or before t (within the tolerance), so frames 0 .. count - 1;
+ * MAX_FRAMES + 1 past the frame bound, -1 when the time's resolution cannot tell frames apart
+ * (a start time so large that start + k / frame_rate no longer grows with k). */
 static int64_t frames_until(const ModelInstance *inst, double t) {
     double limit = t + FRAME_TIME_TOLERANCE / inst->d.v.frame_rate;
     double estimate = floor((limit - inst->d.start_time) * inst->d.v.frame_rate);
     if (!(estimate >= 0.0)) estimate = 0.0;
     if (estimate > (double)MAX_FRAMES) return MAX_FRAMES + 1;
     int64_t k = (int64_t)estimate;
-    /* the estimate is off by at most one either way: settle it on frame_instant itself */
-    while (k > 0 && frame_instant(inst, k - 1) > limit) k--;
-    while (k <= MAX_FRAMES && frame_instant(inst, k) <= limit) k++;
+    /* the estimate is off by rounding only: settle it on frame_instant itself, a few steps */
+    for (int n = 0; k > 0 && frame_instant(inst, k - 1) > limit; n++, k--)
+        if (n >= 4) return -1;
+    for (int n = 0; k <= MAX_FRAMES && frame_instant(inst, k) <= limit; n++, k++)
+        if (n >= 4) return -1;
     return k;
 }
 
@@ -88,6 +92,12 @@ fmi2Status model_step(ModelInstance *inst, fmi2Real t_end) {
     (void)t_end;
     s->last_step_start = t;
     int64_t due = frames_until(inst, t);
+    if (due < 0) {
+        log_error(inst, "fmi2DoStep: at t = %.16g s (start time %.16g s) the time's resolution "
+                        "cannot tell frames of frame_rate = %.16g Hz apart; use a start time "
+                        "nearer 0", t, inst->d.start_time, inst->d.v.frame_rate);
+        return fmi2Error;
+    }
     if (due > MAX_FRAMES) {
         log_error(inst, "fmi2DoStep: the frame count would pass %lld at t = %.16g s at "
                         "frame_rate = %.16g Hz; use a lower frame_rate or a shorter experiment",
