@@ -26,9 +26,13 @@ ENDED_EARLY = ("interrupted", "link_lost", "device_error", "watchdog")  # HIL ru
 
 
 def _build_fmus(args: argparse.Namespace) -> int:
-    from fmu.build import build_fmus
+    from fmu.build import CONTROLLER_NAMES, build_fmu, build_fmus
 
-    for name, path in build_fmus(args.out, marker_count=args.markers, force=args.force).items():
+    paths = build_fmus(args.out, marker_count=args.markers, force=args.force)
+    if args.markers >= 2:  # a controller follows a path of two markers at least
+        paths |= {name: build_fmu(name, args.out, marker_count=args.markers, force=args.force)
+                  for name in CONTROLLER_NAMES}
+    for name, path in paths.items():
         print(f"{name}: {path}")
     return EXIT_OK
 
@@ -481,9 +485,11 @@ def _parser() -> argparse.ArgumentParser:
     _add_transfer_path(commands)
     _add_study(commands)
 
-    build = commands.add_parser("build-fmus", help="compile the plant FMUs and print their paths",
-                                description="Compile MirrorS334, DeformableTarget and "
-                                            "PinholeCamera into FMUs (rebuilds only what changed).")
+    build = commands.add_parser("build-fmus",
+                                help="compile the plant and controller FMUs and print their paths",
+                                description="Compile MirrorS334, DeformableTarget, PinholeCamera "
+                                            "and the LearnedJacobian controller into FMUs "
+                                            "(rebuilds only what changed).")
     build.add_argument("--out", type=Path, default=None,
                        help="output folder (default: build/fmu)")
     build.add_argument("--markers", type=int, default=64,

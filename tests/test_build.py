@@ -91,12 +91,21 @@ CHECKS = {
     "MirrorS334": ({"target_a": 0.01, "target_b": -0.004}, ["angle_a", "angle_b", "beam_dir_y"]),
     "DeformableTarget": ({"beam_dir_x": 0.05}, ["spot_x", "spot_z", "normal_x", "marker_3_z"]),
     "PinholeCamera": ({"spot_x": 0.01, "spot_z": 0.2}, ["spot_u", "spot_v", "marker_2_u"]),
+    # the controller: a straight path in both images, the spot beside its start
+    "LearnedJacobian": ({**{f"{side}_marker_{i}_{c}": (150.0 + 5 * i if c == "u" else 240.0)
+                            for side in ("left", "right") for i in range(1, 65) for c in "uv"},
+                         "left_spot_u": 152.0, "left_spot_v": 243.0, "left_spot_visible": True,
+                         "right_spot_u": 152.0, "right_spot_v": 243.0,
+                         "right_spot_visible": True},
+                        ["target_a", "target_b", "velocity_a", "sigma", "arc_left"]),
 }
 
 
 @pytest.mark.parametrize("name", sorted(CHECKS))
-def test_source_only_copy_rebuilds_with_fmpy_compile(fmu_paths: dict[str, Path], tmp_path: Path,
+def test_source_only_copy_rebuilds_with_fmpy_compile(fmu_paths: dict[str, Path],
+                                                     controller_fmu: Path, tmp_path: Path,
                                                      name: str) -> None:
+    fmu_paths = {**fmu_paths, "LearnedJacobian": controller_fmu}
     source_only = tmp_path / f"{name}.fmu"
     with zipfile.ZipFile(fmu_paths[name]) as src, zipfile.ZipFile(source_only, "w") as dst:
         for item in src.infolist():

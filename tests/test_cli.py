@@ -20,7 +20,7 @@ def test_build_fmus_prints_paths(tmp_path: Path) -> None:
     assert result.returncode == 0, result.stderr
     lines = result.stdout.splitlines()
     assert [line.split(":")[0] for line in lines] == ["MirrorS334", "DeformableTarget",
-                                                       "PinholeCamera"]
+                                                       "PinholeCamera", "LearnedJacobian"]
     for line in lines:
         assert Path(line.split(": ", 1)[1]).is_file()
 
