@@ -156,7 +156,19 @@ def _controller_fields(n: int) -> list[tuple[str, str, int]]:
     return fields + [(name, "i", 1) for name in ("has_angles", "started", "finished", "unused")]
 
 
+_LAYOUTS: dict[tuple[str, int], tuple[dict[str, tuple[int, str]], int]] = {}
+
+
 def state_fields(model: Model) -> tuple[dict[str, tuple[int, str]], int]:
+    """Offset in the serialized state and struct code of every scalar field; and the size
+    (computed once per model: the controller's state has some 170000 fields)."""
+    key = (model.name, model.marker_count)
+    if key not in _LAYOUTS:
+        _LAYOUTS[key] = _state_fields(model)
+    return _LAYOUTS[key]
+
+
+def _state_fields(model: Model) -> tuple[dict[str, tuple[int, str]], int]:
     """Offset in the serialized state and struct code of every scalar field; and the size.
 
     ModelData is {time, start_time, stop_time, stop_time_defined, state, outputs_dirty,

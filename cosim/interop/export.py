@@ -499,6 +499,8 @@ def _render_closed_loop_readme(scenario: Scenario, system: SystemSpec, ssp_name:
               "  defaults: apply the sets, or export with --bake-parameters)")
     components_ssp = ssp_name.removesuffix(".ssp") + COMPONENTS_SUFFIX
     frame_rate = scenario["cameras"]["frame_rate"]
+    sweep = ("The scenario's [sweep] is not exported: this is its base case.\n\n"
+             if scenario["sweep"] else "")
     return f"""lasersteer closed-loop export of scenario '{scenario.name}'
 {scenario['scenario']['description']}
 
@@ -518,15 +520,15 @@ Parameter values: the controller's baked into LearnedJacobian.fmu as start value
   Also in parameters/*.ssv, the SSPs and OspSystemStructure.xml. Every set is named
   '{system.name}' (ecos: init(parameter_set='{system.name}')).
 
-System: mirror -> target -> left and right cameras -> controller -> mirror
+{sweep}System: mirror -> target -> left and right cameras -> controller -> mirror
 ({len(system.connections)} component-to-component connections; markers i = 1..{marker_count}).
 Nothing is left open: there is no input to drive. Run it for the scenario's duration at its
 step ({system.step_size!r} s); the default experiment says so.
 
 The controller (learned-jacobian, a native C port of the Python controller) computes one
-command per camera frame ({frame_rate!r} frames/s): at the first
-communication point at or after each frame instant, from its inputs as set there; its outputs
-show that command after that doStep and hold until the next frame. So in a Jacobi master
+command per camera frame, at {frame_rate!r} frames/s: at the first communication point at or
+after each frame instant, from its inputs as set there; its outputs show that command after
+that doStep and hold until the next frame. So in a Jacobi master
 (libcosim, ecos, FMPy's SSP runner) a frame's command reaches the mirror one step after the
 frame; in a Gauss-Seidel master that steps the controller first, within the same step, as in
 lasersteer's own master. controller.finished turns true at the end of the path: the command

@@ -337,6 +337,10 @@ What the tests hold (`tests/test_closed_loop_export.py`, `tests/test_controller_
 
 {agreement}
 
+In the noisy regime, where the controller seeds from its self-calibrated model, the same runs
+agree to 2.4e-11 rad (libcosim, paper-noise-sweep at 1.44 px, measured; the suite runs the
+tools on noise-free scenes and the FMU frame by frame on the noisy one).
+
 Why not bit for bit: the plant FMUs are the same binaries, but the controller is C where the
 Python controller is numpy and OpenBLAS, which sum and fuse (FMA) in their own orders; the
 last bits of a command differ (1e-13 rad) and the loop carries them. In the noisy regime the
@@ -359,8 +363,8 @@ _CLOSED_LIBCOSIM = """
 _CLOSED_OTHERS = """
 In OMSimulator, `oms_importFile("DIR/<scenario>.ssp")` and `oms_simulate` run it with no input
 to set (set the fixed step to the scenario's). In Simulink or Dymola, import the five FMUs and
-wire them as the SSD lists (the controller's 268 connections included); with a fixed-step
-solver at the scenario's step the loop is that of our default master.
+wire them as the SSD lists (the controller's {connections} connections included); with a
+fixed-step solver at the scenario's step the loop is that of our default master.
 
 """
 
@@ -438,7 +442,9 @@ def render_export_docs(fmu_paths: Mapping[str, Path] | None = None) -> str:
                                  agreement="\n".join(_closed_loop_table())).rstrip("\n"), "",
              *_closed_code(snippets.CLOSED_FMPY), _CLOSED_ECOS.rstrip("\n"), "",
              *_closed_code(snippets.CLOSED_ECOS), _CLOSED_LIBCOSIM.rstrip("\n"), "",
-             *_closed_code(snippets.CLOSED_LIBCOSIM), _CLOSED_OTHERS.rstrip("\n"), "",
+             *_closed_code(snippets.CLOSED_LIBCOSIM),
+             _CLOSED_OTHERS.format(connections=len(controller_connections(markers))).rstrip("\n"),
+             "",
              "## The FMUs" + _TAIL.format(markers=markers).rsplit("\n## The FMUs", 1)[1]]
     for model in MODEL_NAMES:
         lines += _fmu_section(model, fmu_paths[model], markers)
