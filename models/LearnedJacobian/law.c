@@ -122,6 +122,14 @@ int law_check_parameters(const Variables *v, char *error, size_t size) {
                              side == SIDE_LEFT ? "left" : "right");
                     return -1;
                 }
+    for (int side = 0; side < 2; side++)
+        if (!(g.mm_per_px[side] > 0.0) || !isfinite(g.mm_per_px[side])) {
+            snprintf(error, size, "working_distance * 1e3 / sqrt(%s_fx * %s_fy) (mm per px) must "
+                                  "be a finite number > 0, got %.16g",
+                     side == SIDE_LEFT ? "left" : "right", side == SIDE_LEFT ? "left" : "right",
+                     g.mm_per_px[side]);
+            return -1;
+        }
     if (!(g.tilt_scale > 0.0) || !isfinite(g.tilt_scale)) {
         snprintf(error, size, "speed / frame_rate / working_distance / 2 (the typical tilt "
                               "step) must be a finite number > 0, got %.16g", g.tilt_scale);
@@ -348,7 +356,7 @@ static void adapt_to_noise(const Variables *v, const Geometry *g, ImageState *im
     double motion = v->speed * g->period * 1e3 / least;
     double ratio = sqrt(noise_variance(im)) / motion;
     double blend = (ratio - NOISE_CLEAN) / (NOISE_NOISY - NOISE_CLEAN);
-    blend = blend < 0.0 ? 0.0 : blend > 1.0 ? 1.0 : blend;
+    blend = !(blend > 0.0) ? 0.0 : blend > 1.0 ? 1.0 : blend;  /* NaN (no motion) -> 0 */
     int measured = im->noise_count >= NOISE_SAMPLES;
     if (!measured) blend = 0.0;
     im->estimator.trend_weight = measured ? v->trend_weight : START_TREND_WEIGHT;
@@ -356,7 +364,9 @@ static void adapt_to_noise(const Variables *v, const Geometry *g, ImageState *im
     double window = (double)v->window + blend * (double)(v->noisy_window - v->window);
     if (blend >= 1.0)
         window = (double)v->noisy_window * fmin(2.0, 1.0 + (ratio - NOISE_NOISY) / 0.15);
-    estimator_set_window(&im->estimator, (int)rint(window), MAX_WINDOW);
+    double rounded = rint(window);  /* Python's round(): half to even */
+    estimator_set_window(&im->estimator, !(rounded >= 2.0) ? 2 : rounded > MAX_WINDOW
+                                             ? MAX_WINDOW : (int)rounded, MAX_WINDOW);
     im->noisy = blend >= 0.5 ? fmi2True : fmi2False;
     im->estimator.trend = v->trend && !im->noisy ? fmi2True : fmi2False;
     im->lateral_gain = v->lateral_gain + blend * (v->noisy_lateral_gain - v->lateral_gain);
@@ -510,7 +520,7 @@ static int finite_state(const ModelInternal *s) {
 
 int law_frame(const Variables *v, ModelInternal *s, ModelCache *cache, const Observation *obs,
               char *error, size_t error_size) {
-    static const char *names[2] = {"left", "right"};
+    static const char *const names[2] = {"left", "right"};
     Geometry g;
     if (geometry(v, &g) != 0) {
         snprintf(error, error_size, "the mount gives no tilt axis");

@@ -13,7 +13,7 @@
  * steps per frame computes at the frame instants despite rounding. */
 #define FRAME_TIME_TOLERANCE 1e-9
 
-static const char *SIDE_NAMES[2] = {"left", "right"};
+static const char *const SIDE_NAMES[2] = {"left", "right"};
 
 /* Time of frame instant k, from the counter (never accumulated). */
 static double frame_instant(const ModelInstance *inst, int64_t k) {
