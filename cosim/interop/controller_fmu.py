@@ -8,6 +8,7 @@ self-calibration included (README.md beside the model); every declared setting i
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import asdict
 from pathlib import Path
 
@@ -112,20 +113,22 @@ class FmuController:
         self.block: FmuBlock | None = None
         self.frames = 0
         self.counts = dict.fromkeys(COUNTERS, 0)
+        self._outputs = ["target_a", "target_b", "velocity_a", "velocity_b", "sigma",
+                         *DIAGNOSTICS]
+        self._counters = [*COUNTERS, "skipped_frames", "noisy_frames", "frame_count"]
+        self._finalizer: weakref.finalize | None = None
 
     def _open(self, marker_count: int) -> FmuBlock:
         parameters = controller_parameters(self.settings, self.context, marker_count,
                                            self.initial_angles)
         block = FmuBlock(self.fmu, "controller", parameters)
-        self._inputs = ["left_spot_u", "left_spot_v", "right_spot_u", "right_spot_v",
-                        "angle_a", "angle_b"]
-        self._markers = [f"{side}_marker_{i}_{c}" for side in SIDES for c in "uv"
-                         for i in range(1, marker_count + 1)]
-        self._outputs = ["target_a", "target_b", "velocity_a", "velocity_b", "sigma",
-                         *DIAGNOSTICS]
-        self._counters = [*COUNTERS, "skipped_frames", "noisy_frames", "frame_count"]
+        self._finalizer = weakref.finalize(self, block.close)  # the protocol has no close
         block.initialize()
-        self._write = block.writer([*self._inputs, *self._markers])
+        reals = ["left_spot_u", "left_spot_v", "right_spot_u", "right_spot_v", "angle_a",
+                 "angle_b"]
+        markers = [f"{side}_marker_{i}_{c}" for side in SIDES for c in "uv"
+                   for i in range(1, marker_count + 1)]
+        self._write = block.writer([*reals, *markers])
         self._read = block.reader(self._outputs)
         self._read_counts = block.reader(self._counters)
         return block
@@ -165,8 +168,9 @@ class FmuController:
                        diagnostics)
 
     def close(self) -> None:
-        if self.block is not None:
-            self.block.close()
-            self.block = None
+        """Free the FMU instance (also done when the controller is collected)."""
+        if self._finalizer is not None:
+            self._finalizer()
+        self.block = None
 
 
