@@ -23,6 +23,7 @@ from fmu.spec import ModelSpec, load_spec, render_header, render_model_descripti
 from lasersteer.errors import LasersteerError
 
 __all__ = [
+    "CONTROLLER_NAMES",
     "MODEL_NAMES",
     "DEFAULT_MARKER_COUNT",
     "BuildError",
@@ -33,13 +34,15 @@ __all__ = [
     "models_dir",
 ]
 
-MODEL_NAMES = ("MirrorS334", "DeformableTarget", "PinholeCamera")
+MODEL_NAMES = ("MirrorS334", "DeformableTarget", "PinholeCamera")   # the plant
+CONTROLLER_NAMES = ("LearnedJacobian",)                               # controller FMUs
 DEFAULT_MARKER_COUNT = 64
 MAX_MARKER_COUNT = 999
 FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
 COMMON_FILES = ("fmu_variables.h", "fmu_instance.h", "fmu_core.h", "fmu_core.c", "fmi2_shim.c",
                 "vec3.h")
-SOURCE_FILES = ("fmu_core.c", "fmi2_shim.c", "model.c")  # compiled, in this order
+SOURCE_FILES = ("fmu_core.c", "fmi2_shim.c", "model.c")  # compiled, in this order (then the
+                                                         # model's own [model].sources)
 CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden",
           "-Wall", "-Wextra", "-Werror")
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -88,11 +91,20 @@ def _fmi_headers() -> dict[str, bytes]:
     return {h: (folder / h).read_bytes() for h in FMI_HEADERS}
 
 
+def _source_files(spec: ModelSpec) -> list[str]:
+    """The C files compiled into the model, in order."""
+    return [*SOURCE_FILES, *spec.sources]
+
+
 def _sources(name: str, spec: ModelSpec, marker_count: int) -> dict[str, bytes]:
     """Every file of ``sources/`` by name: shared core, model files, generated header, headers."""
     common, model = models_dir() / "common", models_dir() / name
     files = {f: (common / f).read_bytes() for f in COMMON_FILES}
-    files.update({f: (model / f).read_bytes() for f in ("config.h", "model.c")})
+    own = ("config.h", "model.c", *spec.sources, *spec.headers)
+    missing = [f for f in own if not (model / f).is_file()]
+    if missing:
+        raise BuildError(f"{name}: {missing} listed in variables.toml are missing from {model}")
+    files.update({f: (model / f).read_bytes() for f in own})
     files["variables.h"] = render_header(spec, marker_count).encode()
     files.update(_fmi_headers())
     return files
@@ -143,8 +155,8 @@ def _fingerprint(files: dict[str, bytes], description: str, cc: str,
     return digest.hexdigest()
 
 
-def _compile(cc: str, source_dir: Path, library: Path, extra_cflags: tuple[str, ...] = (),
-             sources: tuple[str, ...] = SOURCE_FILES) -> None:
+def _compile(cc: str, source_dir: Path, library: Path, sources: list[str],
+             extra_cflags: tuple[str, ...] = ()) -> None:
     command = [cc, *CFLAGS, *extra_cflags, "-I", str(source_dir),
                *[str(source_dir / f) for f in sources], "-o", str(library), "-lm"]
     result = subprocess.run(command, capture_output=True, text=True)
@@ -173,7 +185,7 @@ def build_fmu(name: str, out_dir: Path | None = None, *,
     Parameters
     ----------
     name : str
-        One of ``MODEL_NAMES``.
+        One of ``MODEL_NAMES`` (the plant) or ``CONTROLLER_NAMES``.
     out_dir : Path, optional
         Destination folder (default ``build/fmu``).
     marker_count : int
@@ -203,8 +215,9 @@ def build_fmu(name: str, out_dir: Path | None = None, *,
     """
     import fmpy  # here, not at import: listing and help must not pay for it
 
-    if name not in MODEL_NAMES:
-        raise BuildError(f"unknown model '{name}'; expected one of {', '.join(MODEL_NAMES)}")
+    if name not in (*MODEL_NAMES, *CONTROLLER_NAMES):
+        raise BuildError(f"unknown model '{name}'; expected one of "
+                         f"{', '.join((*MODEL_NAMES, *CONTROLLER_NAMES))}")
     if not 1 <= marker_count <= MAX_MARKER_COUNT:
         raise BuildError(f"marker_count must be in [1, {MAX_MARKER_COUNT}], got {marker_count}")
     if filename is not None and (Path(filename).name != filename or not filename.endswith(".fmu")):
@@ -216,7 +229,7 @@ def build_fmu(name: str, out_dir: Path | None = None, *,
     if start_values:
         spec = _with_start_values(spec, start_values, marker_count)
     files = _sources(name, spec, marker_count)
-    description = render_model_description(spec, marker_count, list(SOURCE_FILES),
+    description = render_model_description(spec, marker_count, _source_files(spec),
                                            f"lasersteer fmu.build (fmpy {fmpy.__version__})")
     fingerprint = _fingerprint(files, description, compiler, tuple(extra_cflags))
     fmu_path = out_dir / (filename or f"{name}.fmu")
@@ -232,7 +245,7 @@ def build_fmu(name: str, out_dir: Path | None = None, *,
         binary_dir = staging / "binaries" / fmpy.platform
         binary_dir.mkdir(parents=True)
         _compile(compiler, staging / "sources", binary_dir / f"{name}{fmpy.sharedLibraryExtension}",
-                 tuple(extra_cflags))
+                 _source_files(spec), tuple(extra_cflags))
         _pack(staging, fmu_path)
     stamp.write_text(fingerprint)
     return fmu_path
@@ -275,7 +288,7 @@ def build_step_chain(out_dir: Path | None = None, *, cc: str | None = None) -> P
         for file_name, content in files.items():
             (staging / file_name).write_bytes(content)
         built = staging / library.name
-        _compile(compiler, staging, built, sources=(STEP_CHAIN_SOURCE.name,))
+        _compile(compiler, staging, built, [STEP_CHAIN_SOURCE.name])
         os.replace(built, library)  # atomic: concurrent builders leave one complete library
     stamp.write_text(fingerprint)
     return library
