@@ -252,12 +252,14 @@ def build_fmu(name: str, out_dir: Path | None = None, *,
 
 
 def build_fmus(out_dir: Path | None = None, *, marker_count: int = DEFAULT_MARKER_COUNT,
-               cc: str | None = None, force: bool = False,
-               extra_cflags: tuple[str, ...] = ()) -> dict[str, Path]:
-    """Build all plant FMUs; returns their paths by model name."""
+               cc: str | None = None, force: bool = False, extra_cflags: tuple[str, ...] = (),
+               controllers: bool = False) -> dict[str, Path]:
+    """Build all plant FMUs (and with ``controllers`` the controller FMUs, the compiled twins
+    a run steps where it can); returns their paths by model name."""
+    names = (*MODEL_NAMES, *CONTROLLER_NAMES) if controllers else MODEL_NAMES
     return {name: build_fmu(name, out_dir, marker_count=marker_count, cc=cc, force=force,
                             extra_cflags=extra_cflags)
-            for name in MODEL_NAMES}
+            for name in names}
 
 
 STEP_CHAIN_SOURCE = Path(__file__).resolve().parent / "native" / "step_chain.c"

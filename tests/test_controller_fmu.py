@@ -30,10 +30,10 @@ from fmi_fuzz_driver import load_model, overwrite, state_fields
 from fmpy.validation import validate_fmu
 
 from controllers.learned_jacobian import LearnedJacobianController, LearnedJacobianSettings
+from controllers.native import DIAGNOSTICS, FmuController
 from controllers.protocol import Command, ControllerContext, Observation
 from controllers.registry import CONTROLLERS, ControllerSpec
 from controllers.trifocal import RoughCalibration
-from cosim.interop.controller_fmu import DIAGNOSTICS, FmuController
 from cosim.run.closed_loop import run_closed_loop
 from cosim.run.scenario import load_scenario
 from fmu.loading import FmuBlock, FmuCallError
@@ -124,6 +124,38 @@ def test_the_fmu_steers_our_master_along_the_python_trajectory(
                                    atol=TRAJECTORY_ATOL)
     np.testing.assert_allclose(fmu.series["left.spot_u"], python.series["left.spot_u"], rtol=0,
                                atol=1e-8)
+
+
+def test_a_run_steps_the_native_twin_where_it_is_built(controller_fmu: Path,
+                                                       fmu_paths: dict) -> None:
+    """controller.implementation: auto takes the twin when its FMU is among the run's FMUs,
+    python the reference; both give the same trajectory."""
+    scenario = load_scenario("paper-static-helix")
+    with_twin = {**fmu_paths, "LearnedJacobian": controller_fmu}
+    native = run_closed_loop(scenario, with_twin)
+    python = run_closed_loop(load_scenario("paper-static-helix",
+                                           {"controller.implementation": "python"}), with_twin)
+    assert (native.implementation, python.implementation) == ("native", "python")
+    assert run_closed_loop(scenario, fmu_paths).implementation == "python"  # no twin built
+    assert native.status == python.status == "completed" and native.events == python.events
+    for key in ("mirror.angle_a", "mirror.angle_b"):
+        np.testing.assert_allclose(native.series[key], python.series[key], rtol=0,
+                                   atol=TRAJECTORY_ATOL)
+
+
+@pytest.mark.parametrize(("overrides", "message"), [
+    ({"controller.implementation": "native"},
+     "controller.implementation = 'native': controller 'learned-jacobian' needs its "
+     "LearnedJacobian FMU, which was not built"),
+    ({"controller.name": "paper", "controller.implementation": "native"},
+     "controller.implementation = 'native': controller 'paper' has no compiled twin"),
+])
+def test_a_native_controller_that_cannot_run_is_refused(overrides: dict, message: str,
+                                                        fmu_paths: dict) -> None:
+    from cosim.run.scenario import ScenarioError
+
+    with pytest.raises(ScenarioError, match=re.escape(message)):
+        run_closed_loop(load_scenario("paper-static-helix", overrides), fmu_paths)
 
 
 # ------------------------------------------------------------------------------ the FMU

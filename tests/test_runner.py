@@ -26,8 +26,8 @@ from cosim.run.scenario import SCENARIO_DIR, load_scenario
 HELIX = "paper-static-helix"
 CASE_FILES = ("timeseries.csv", "frames.csv", "summary.json", "paths.png", "errors.png",
               "speed.png", "path3d.png")
-SUMMARY_KEYS = {"scenario", "seed", "controller", "status", "reason", "coverage", "events",
-                "metrics", "metrics_converged", "environment"}
+SUMMARY_KEYS = {"scenario", "seed", "controller", "controller_implementation", "status",
+                "reason", "coverage", "events", "metrics", "metrics_converged", "environment"}
 
 
 def lasersteer(*args: str) -> subprocess.CompletedProcess:

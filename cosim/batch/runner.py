@@ -75,7 +75,7 @@ def run_scenario(scenario: Scenario, out_dir: Path, *, workers: int | None = Non
     if scenario["sweep"]:
         return run_study(sweep_study(scenario), out_dir, workers=workers, cluster=cluster,
                          fmu_dir=fmu_dir, progress=progress, restart=restart)
-    fmu_paths = build_fmus(fmu_dir)
+    fmu_paths = build_fmus(fmu_dir, controllers=True)
     with folder_lock(Path(out_dir)), _time_bar(scenario, progress) as report:
         result = run_case(scenario, fmu_paths, progress=report)
         return write_case(result, scenario, Path(out_dir))

@@ -97,7 +97,8 @@ def run_study(study: Study, out_dir: Path, *, workers: int | None = None,
         executor = Executor(workers=1)  # one mirror: hardware cases run one after the other
     from fmu.build import build_fmus
 
-    check_plant_values(study, build_fmus(fmu_dir))  # here: local workers find them up to date
+    # here: local workers find them up to date
+    check_plant_values(study, build_fmus(fmu_dir, controllers=True))
     out_dir = Path(out_dir)
     with folder_lock(out_dir):
         if restart:
@@ -129,7 +130,7 @@ def _shipped_fmus(fmu_dir: Path | None) -> FmuBundle:
     """The FMUs built here, for cluster workers (which need no compiler then)."""
     from fmu.build import build_fmus
 
-    return FmuBundle.read(build_fmus(fmu_dir))
+    return FmuBundle.read(build_fmus(fmu_dir, controllers=True))
 
 
 @contextlib.contextmanager
@@ -206,7 +207,7 @@ def _worker_fmus(fmu_dir: str | None, shipped: FmuBundle | None = None) -> dict[
         from fmu.build import build_fmus
 
         _FMU_CACHE[key] = (shipped.unpack() if shipped is not None
-                           else build_fmus(Path(fmu_dir) if fmu_dir else None))
+                           else build_fmus(Path(fmu_dir) if fmu_dir else None, controllers=True))
     return _FMU_CACHE[key]
 
 

@@ -76,6 +76,7 @@ def case_summary(result: RunResult, scenario: Scenario) -> dict[str, Any]:
     """The summary of a finished run (the content of its ``summary.json``)."""
     return {"scenario": _scenario_record(scenario), "seed": scenario["scenario"]["seed"],
             "controller": scenario["controller"]["name"],
+            "controller_implementation": result.implementation,
             "status": result.status, "reason": result.reason,
             "coverage": finite(result.coverage), "events": dict(result.events),
             "metrics": metric_table(result.metrics),

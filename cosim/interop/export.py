@@ -55,14 +55,14 @@ from xml.sax.saxutils import quoteattr
 
 from fmpy import read_model_description
 
-from controllers.protocol import ControllerContext
-from controllers.registry import CONTROLLERS
-from controllers.settings import settings_from
-from cosim.interop.controller_fmu import (
+from controllers.native import (
     CONTROLLER_MODEL,
     EXPORTABLE_CONTROLLERS,
     controller_parameters,
 )
+from controllers.protocol import ControllerContext
+from controllers.registry import CONTROLLERS
+from controllers.settings import settings_from
 from cosim.run.master import Connection
 from cosim.run.plant import MODEL_OF, PLANT_ORDER, marker_count_of, plant_connections
 from cosim.run.scenario import Scenario, ScenarioError, load_scenario

@@ -13,8 +13,8 @@ from xml.sax.saxutils import escape
 
 from fmpy import read_model_description
 
+from controllers.native import CONTROLLER_MODEL
 from cosim.interop import export_snippets as snippets
-from cosim.interop.controller_fmu import CONTROLLER_MODEL
 from cosim.interop.export import (
     CLOSED_LOOP_OUTPUTS,
     COMPONENTS_SUFFIX,

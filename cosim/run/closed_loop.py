@@ -26,7 +26,7 @@ from cosim.run.metrics import (
     summarize,
 )
 from cosim.run.plant import marker_count_of, open_plant, plant_connections
-from cosim.run.scenario import Scenario
+from cosim.run.scenario import Scenario, ScenarioError
 from cosim.run.scene import Scene, build_scene
 from fmu.loading import FmuDiscard
 from hardware_bridge.errors import BridgeError
@@ -71,6 +71,7 @@ class RunResult:
     reason: str = ""
     message: str = ""                        # why a run ended early (HIL), one line
     loop_trace: dict[str, np.ndarray] = field(default_factory=dict)  # HIL: period_s, late_s
+    implementation: str = "python"           # the controller's: python or native
 
 
 class _FrameReader:
@@ -97,14 +98,19 @@ class _FrameReader:
         return obs, truth[:3], truth[3:].reshape(-1, 3)
 
 
-def _controller(scenario: Scenario, scene: Scene) -> Controller:
-    """The scenario's controller, built from its declared settings."""
+def _controller(scenario: Scenario, scene: Scene,
+                fmu_paths: dict[str, Path]) -> tuple[Controller, str]:
+    """The scenario's controller, built from its declared settings, and its implementation
+    (``python``, or ``native`` where its compiled twin is among the FMUs)."""
     settings = dict(scenario["controller"])
-    name = settings.pop("name")
+    name, implementation = settings.pop("name"), settings.pop("implementation")
     context = ControllerContext(
         scene.calibration, scene.frame_period,
         travel_limit=float(scene.parameters["mirror"].get("travel_limit", 0.026)))
-    return make_controller(name, settings, context)
+    try:
+        return make_controller(name, settings, context, implementation, fmu_paths)
+    except ValueError as error:
+        raise ScenarioError(f"scenario {error}") from None
 
 
 def run_closed_loop(scenario: Scenario, fmu_paths: dict[str, Path],
@@ -131,13 +137,13 @@ def run_closed_loop(scenario: Scenario, fmu_paths: dict[str, Path],
     master = CoSimulation(blocks, plant_connections(built_markers),
                           scenario["scenario"]["step_size"], scheme=scheme)
     try:
-        return _run(scenario, scene, master, progress)
+        return _run(scenario, scene, master, progress, fmu_paths)
     finally:
         master.close()
 
 
 def _run(scenario: Scenario, scene: Scene, master: CoSimulation,
-         progress: Callable[[float], None] | None) -> RunResult:
+         progress: Callable[[float], None] | None, fmu_paths: dict[str, Path]) -> RunResult:
     settings = scenario["scenario"]
     master.initialize(stop_time=settings["duration"] + settings["step_size"],
                       inputs={"mirror": {"target_a": scene.initial_angles[0],
@@ -149,7 +155,7 @@ def _run(scenario: Scenario, scene: Scene, master: CoSimulation,
         (blocks["left"], ["spot_u", "spot_v", "spot_visible"]),
         (blocks["right"], ["spot_u", "spot_v", "spot_visible"])],
         capacity=int(settings["duration"] / settings["step_size"]) + 2)
-    loop = _FrameLoop(scenario, scene, blocks)
+    loop = _FrameLoop(scenario, scene, blocks, fmu_paths)
     steps_per_frame = round(scene.frame_period / settings["step_size"])
     delay_steps = round(settings["loop_delay"] / settings["step_size"])
     outcome, message = "timeout", ""
@@ -196,12 +202,13 @@ def _ended_early(mirror: Block, error: BaseException, time: float) -> tuple[str,
 class _FrameLoop:
     """What happens at each camera frame: observe, control, record the ground truth."""
 
-    def __init__(self, scenario: Scenario, scene: Scene, blocks: dict[str, Block]):
+    def __init__(self, scenario: Scenario, scene: Scene, blocks: dict[str, Block],
+                 fmu_paths: dict[str, Path]):
         self.scene = scene
         self.reader = _FrameReader(blocks, scene.marker_count)
         self.command_mirror = blocks["mirror"].writer(
             ["target_a", "target_b", "velocity_a", "velocity_b"])
-        self.controller = _controller(scenario, scene)
+        self.controller, self.implementation = _controller(scenario, scene, fmu_paths)
         self.frames: list[dict] = []
         self.markers: list[np.ndarray] = []               # each frame's markers (m)
         self.truth = GroundTruth({s: scene.parameters[s] for s in SIDES})
@@ -286,7 +293,8 @@ def _result(outcome: str, series: dict, loop: _FrameLoop, scene: Scene,
     if message:  # ended early: the bridge's or Ctrl-C's reason
         reason = f"{message}; {followed_share(coverage)}"
     return RunResult(status, series, table, whole, converged, loop.events, scene,
-                     loop.references, coverage=coverage, reason=reason, message=message)
+                     loop.references, coverage=coverage, reason=reason, message=message,
+                     implementation=loop.implementation)
 
 
 def _frame_table(frames: list[dict], series: dict, scene: Scene) -> dict[str, np.ndarray]:

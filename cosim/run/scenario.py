@@ -23,7 +23,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from controllers.registry import CONTROLLERS, DEFAULT_CONTROLLER, controller_settings
+from controllers.registry import (
+    CONTROLLERS,
+    DEFAULT_CONTROLLER,
+    IMPLEMENTATIONS,
+    controller_settings,
+)
 from controllers.settings import Setting
 from cosim.run.catalog import SCENARIO_DIR, list_scenarios
 from lasersteer.errors import LasersteerError
@@ -161,6 +166,12 @@ def controller_name() -> Setting:
                    doc="the control law (see docs/controllers.md)")
 
 
+IMPLEMENTATION = Setting(
+    str, "auto", choices=IMPLEMENTATIONS,
+    doc="python: the reference; native: its compiled twin (the controller FMU, verified frame "
+        "by frame against it, within 1e-12 rad); auto: native where the twin is built")
+
+
 @dataclass
 class Scenario:
     """A validated scenario: ``data[section][key]`` with every default filled in.
@@ -267,7 +278,7 @@ def section_fields(section: str, given: dict[str, Any]) -> dict[str, Setting]:
         return SCHEMA[section]
     name_field = controller_name()
     name = _check_value("controller.name", name_field, given.get("name", DEFAULT_CONTROLLER))
-    return {"name": name_field, **controller_settings(name)}
+    return {"name": name_field, "implementation": IMPLEMENTATION, **controller_settings(name)}
 
 
 def _controller_section(given: dict[str, Any]) -> dict[str, Any]:

@@ -124,13 +124,12 @@ class FmuController:
         block = FmuBlock(self.fmu, "controller", parameters)
         self._finalizer = weakref.finalize(self, block.close)  # the protocol has no close
         block.initialize()
-        reals = ["left_spot_u", "left_spot_v", "right_spot_u", "right_spot_v", "angle_a",
-                 "angle_b"]
-        markers = [f"{side}_marker_{i}_{c}" for side in SIDES for c in "uv"
+        inputs = ["left_spot_u", "left_spot_v", "right_spot_u", "right_spot_v", "angle_a",
+                  "angle_b"]
+        inputs += [f"{side}_marker_{i}_{c}" for side in SIDES for c in "uv"
                    for i in range(1, marker_count + 1)]
-        self._write = block.writer([*reals, *markers])
-        self._read = block.reader(self._outputs)
-        self._read_counts = block.reader(self._counters)
+        self._write = block.writer([*inputs, "left_spot_visible", "right_spot_visible"])
+        self._read = block.reader([*self._outputs, *self._counters, "finished"])
         return block
 
     def start(self, obs: Observation) -> Command:
@@ -139,30 +138,26 @@ class FmuController:
     def step(self, obs: Observation) -> Command:
         if self.block is None:
             self.block = self._open(len(obs.markers["left"]))
-        block = self.block
-        reals = [*obs.spots["left"], *obs.spots["right"], *obs.angles]
-        markers = [x for side in SIDES for c in (0, 1) for x in obs.markers[side][:, c]]
-        self._write([*map(float, reals), *map(float, markers)])
-        block.set({"left_spot_visible": bool(obs.visible["left"]),
-                   "right_spot_visible": bool(obs.visible["right"])})
+        left, right = (np.asarray(obs.markers[side], float) for side in SIDES)
+        self._write(np.concatenate([obs.spots["left"], obs.spots["right"], obs.angles,
+                                    left[:, 0], left[:, 1], right[:, 0], right[:, 1],
+                                    [bool(obs.visible["left"]), bool(obs.visible["right"])]]))
         period = self.context.frame_period
-        block.do_step(self.frames * period, period)
+        self.block.do_step(self.frames * period, period)
         self.frames += 1
-        values = self._read()
-        counts = dict(zip(self._counters, self._read_counts(), strict=True))
-        finished = bool(block.get(["finished"])[0])
+        values = self._read().tolist()
+        named = dict(zip(self._outputs, values, strict=False))
+        counts = dict(zip(self._counters, values[len(self._outputs):], strict=False))
+        finished = bool(values[-1])
         events = [event for key, event in COUNTERS.items()
                   for _ in range(int(counts[key]) - self.counts[key])]
         self.counts = {key: int(counts[key]) for key in COUNTERS}
         if finished:
             events.append("end_of_path")
-        named = dict(zip(self._outputs, values, strict=True))
-        diagnostics = {DIAGNOSTICS[k]: float(named[k]) for k in DIAGNOSTICS}
-        diagnostics |= {"sigma": float(named["sigma"]),
-                        "skipped_frames": float(counts["skipped_frames"]),
-                        "noisy_frames": float(counts["noisy_frames"]),
-                        "rate_a": float(named["velocity_a"]),
-                        "rate_b": float(named["velocity_b"])}
+        diagnostics = {DIAGNOSTICS[k]: named[k] for k in DIAGNOSTICS}
+        diagnostics |= {"sigma": named["sigma"], "skipped_frames": counts["skipped_frames"],
+                        "noisy_frames": counts["noisy_frames"], "rate_a": named["velocity_a"],
+                        "rate_b": named["velocity_b"]}
         return Command(np.array([named["target_a"], named["target_b"]]),
                        np.array([named["velocity_a"], named["velocity_b"]]), finished, events,
                        diagnostics)
