@@ -79,7 +79,7 @@ def _run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario, overrides)
     out = args.out or Path("results") / scenario.name
     summary = run_scenario(scenario, out, fmu_dir=args.fmu_dir, workers=args.workers,
-                           progress=not args.quiet)
+                           progress=not args.quiet, animation=args.animation)
     print(format_metrics(summary))
     _print_loop_timing(summary)
     print(f"results in {out}")
@@ -153,6 +153,9 @@ def _add_run(commands: argparse._SubParsersAction) -> None:
     run.add_argument("--fmu-dir", type=Path, default=None,
                      help="where to build the FMUs (default: build/fmu)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--animation", action=argparse.BooleanOptionalAction, default=None,
+                     help="write animation.gif (.mp4 with ffmpeg), the run in both images "
+                          "(default: for one case, not for a sweep's cases)")
     run.add_argument("--mirror", choices=("fmu", "emulator", "hardware"), default=None,
                      help="the mirror in the loop: the FMU (default), the virtual E-727, or a "
                           "real E-727 at --address (paced in wall-clock time)")

@@ -10,10 +10,11 @@ its message, and the other cases go on.
 Per case folder:
 
 ``timeseries.csv``  the master's series, one row per step (SI units, ``time`` in s)
-``frames.csv``      one row per camera frame: errors, true spot, controller values
+``frames.csv``      one row per camera frame: time, errors, speed, true spot, controller values
 ``summary.json``    ``scenario``, ``seed``, ``status``, ``events``, ``metrics``,
                     ``metrics_converged``, ``environment`` (written last)
 ``*.png``           ``paths``, ``errors``, ``speed``, ``path3d``
+``animation.gif``   the run in both images (``.mp4`` with ffmpeg); one case only, unless asked
 
 Every file is written complete or not at all, and only after its case has finished. This module
 imports matplotlib only when it writes plots.
@@ -23,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import functools
 import io
 import json
 import math
@@ -37,7 +39,7 @@ from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Any
 
-from cosim.files.results import environment_info, write_atomic, write_csv, write_json
+from cosim.files.results import environment_info, write_atomic, write_csv, write_frames, write_json
 from cosim.run.case import run_case
 from cosim.run.closed_loop import RunResult
 from cosim.run.metrics import METRIC_KEYS
@@ -61,7 +63,8 @@ _ROWS = (("e_L_px", "e_L (px)"), ("e_R_px", "e_R (px)"), ("e_L_mm", "e_L (mm)"),
 # ---- entry point ----
 
 def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Path | None = None,
-                 workers: int | None = None, progress: bool = True) -> dict[str, Any]:
+                 workers: int | None = None, progress: bool = True,
+                 animation: bool | None = None) -> dict[str, Any]:
     """Run every case of ``scenario`` in closed loop and write the results folder.
 
     Parameters
@@ -77,6 +80,9 @@ def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Path | None = None,
         Worker processes for a sweep (default ``os.cpu_count()``; 1 runs the cases here).
     progress : bool
         Show a progress bar on stderr: simulated time for one case, cases for a sweep.
+    animation : bool, optional
+        Also write each case's ``animation.gif`` (or ``.mp4``; a few seconds each); default
+        for one case yes, for a sweep no.
 
     Returns
     -------
@@ -104,8 +110,8 @@ def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Path | None = None,
     if not scenario.data["sweep"]:
         with _time_bar(scenario, progress) as report:
             result = run_case(scenario, fmu_paths, progress=report)
-        return write_case(result, scenario, out_dir)
-    return _run_sweep(scenario, fmu_paths, out_dir, workers, progress)
+        return write_case(result, scenario, out_dir, animation=animation is not False)
+    return _run_sweep(scenario, fmu_paths, out_dir, workers, progress, bool(animation))
 
 
 @contextlib.contextmanager
@@ -153,15 +159,17 @@ def _metric_table(metrics: Mapping[str, Mapping[str, float]] | None) -> dict[str
             for key in METRIC_KEYS}
 
 
-def write_case(result: RunResult, scenario: Scenario, out_dir: Path) -> dict[str, Any]:
-    """Write a finished run's CSVs, plots and (last) ``summary.json``; return the summary."""
+def write_case(result: RunResult, scenario: Scenario, out_dir: Path, *,
+               animation: bool = False) -> dict[str, Any]:
+    """Write a finished run's CSVs, plots (with ``animation``, the animation too) and (last)
+    ``summary.json``; return the summary."""
     from cosim.files.plots import closed_loop_plots
 
     out_dir = Path(out_dir)
     summary = case_summary(result, scenario)
     write_csv(out_dir / "timeseries.csv", result.series)
-    write_csv(out_dir / "frames.csv", result.frames)
-    closed_loop_plots(result, out_dir, scenario=scenario)
+    write_frames(out_dir / "frames.csv", result.frames)
+    closed_loop_plots(result, out_dir, scenario=scenario, animation=animation)
     _write_summary(out_dir / "summary.json", summary)
     return summary
 
@@ -214,10 +222,11 @@ def _case_names(cases: Sequence[Mapping[str, Any]]) -> list[str]:
 
 
 def _run_case(values: dict[str, Any], scenario: Scenario, fmu_paths: dict[str, Path],
-              case_dir: Path) -> dict[str, Any]:
+              case_dir: Path, animation: bool = False) -> dict[str, Any]:
     """One sweep case, in a worker process: run, write its folder, return its record."""
     try:
-        summary = write_case(run_case(scenario, fmu_paths), scenario, case_dir)
+        summary = write_case(run_case(scenario, fmu_paths), scenario, case_dir,
+                             animation=animation)
     except Exception as error:  # recorded, so that the sweep goes on
         summary = {"scenario": _scenario_record(scenario), "seed": scenario["scenario"]["seed"],
                    "status": ERROR, "message": f"{type(error).__name__}: {error}",
@@ -247,7 +256,7 @@ def _lost_record(job: Job, message: str) -> dict[str, Any]:
 
 
 def _run_sweep(scenario: Scenario, fmu_paths: dict[str, Path], out_dir: Path,
-               workers: int | None, progress: bool) -> dict[str, Any]:
+               workers: int | None, progress: bool, animation: bool = False) -> dict[str, Any]:
     cases = scenario.cases()
     names = _case_names([values for values, _ in cases])
     jobs = [(values, case, fmu_paths, out_dir / name)
@@ -255,7 +264,8 @@ def _run_sweep(scenario: Scenario, fmu_paths: dict[str, Path], out_dir: Path,
     workers = min(workers or os.cpu_count() or 1, len(jobs))
     if scenario["hardware"]["mirror"] != "fmu":
         workers = 1  # one mirror: hardware-in-the-loop cases run one after the other
-    records = _execute(jobs, workers, progress, scenario.name)
+    run = functools.partial(_run_case, animation=True) if animation else _run_case
+    records = _execute(jobs, workers, progress, scenario.name, run)
     summary = {"scenario": _scenario_record(scenario), "sweep": dict(scenario.data["sweep"]),
                "cases": records, "environment": environment_info()}
     write_sweep_table(out_dir / "table.csv", summary)

@@ -690,7 +690,7 @@ def _mean(values: list) -> float | None:
 
 
 def _plots(study: Study, summary: dict, records: list[dict], out_dir: Path) -> None:
-    from cosim.files.plots import sweep_heatmap_plot
+    from cosim.files.plots import heatmap_pair_plots, sweep_heatmap_plot
 
     if summary["by_parameter"]:
         study_parameter_plot(summary, out_dir / "parameters.png")
@@ -698,14 +698,15 @@ def _plots(study: Study, summary: dict, records: list[dict], out_dir: Path) -> N
         sweep = {"scenario": {"name": study.name}, "sweep": study.grid,
                  "cases": [{"status": r["status"], "metrics_converged": r["metrics_converged"]}
                            for r in records]}
-        sweep_heatmap_plot(sweep, out_dir / "heatmap.png")
-        if summary["table1"]:
-            paper = copy.deepcopy(sweep)
-            paper["scenario"]["name"] = "paper Table I"
-            paper["cases"] = [{"status": COMPLETED if c["paper_rms_e_w_mm"] else "failed",
-                               "metrics_converged": {"e_w_mm": {"rms": c["paper_rms_e_w_mm"]}}}
-                              for c in summary["table1"]["cells"]]
-            sweep_heatmap_plot(paper, out_dir / "heatmap-paper.png")
+        if not summary["table1"]:
+            sweep_heatmap_plot(sweep, out_dir / "heatmap.png")
+            return
+        paper = copy.deepcopy(sweep)
+        paper["scenario"]["name"] = "paper Table I"
+        paper["cases"] = [{"status": COMPLETED if c["paper_rms_e_w_mm"] else "failed",
+                           "metrics_converged": {"e_w_mm": {"rms": c["paper_rms_e_w_mm"]}}}
+                          for c in summary["table1"]["cells"]]
+        heatmap_pair_plots(sweep, paper, out_dir)  # one colour scale for both
 
 
 def format_study(summary: Mapping[str, Any]) -> str:
@@ -740,34 +741,8 @@ def format_study(summary: Mapping[str, Any]) -> str:
 
 
 def study_parameter_plot(summary: Mapping[str, Any], path: Path) -> None:
-    """Success rate and median RMS e_w (completed cases) against each varied parameter, one
-    panel per parameter; the envelope limit, if any, as a dashed line."""
-    import matplotlib
+    """Success rate and median RMS e_w (completed cases) against each varied parameter
+    (``cosim.files.plots.parameters_plot``)."""
+    from cosim.files.plots import parameters_plot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from cosim.files.plots import save_figure
-
-    keys = list(summary["by_parameter"])
-    fig, axes = plt.subplots(len(keys), 1, figsize=(8, 2.6 * len(keys)), squeeze=False)
-    limits = (summary.get("envelope") or {}).get("limits", {})
-    for ax, key in zip(axes[:, 0], keys, strict=True):
-        bins = summary["by_parameter"][key]
-        x = [(_number(b["low"]) + _number(b["high"])) / 2 for b in bins]
-        rate = [b["success_rate"] if b["success_rate"] is not None else math.nan for b in bins]
-        rms = [b["rms_e_w_mm_median"] if b["rms_e_w_mm_median"] is not None else math.nan
-               for b in bins]
-        ax.plot(x, rate, "o-", color="C0", label="success rate")
-        ax.set(xlabel=key, ylabel="success rate", ylim=(-0.05, 1.05))
-        right = ax.twinx()
-        right.plot(x, rms, "s--", color="C3", label="median RMS e_w (mm)")
-        right.set_ylabel("RMS e_w (mm)")
-        if limits.get(key) is not None:
-            ax.axvline(limits[key], color="k", ls=":", lw=1, label="envelope")
-        ax.grid(alpha=0.3)
-        ax.legend(loc="lower left", fontsize=8)
-        right.legend(loc="lower right", fontsize=8)
-    fig.suptitle(f"{summary['study']}: success rate and RMS e_w per parameter", fontsize=10)
-    fig.tight_layout()
-    save_figure(fig, path)
+    parameters_plot(summary, path)

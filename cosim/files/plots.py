@@ -1,62 +1,172 @@
-"""Plots of results (matplotlib, PNG). Computation modules never import this one.
+"""Plots of results (matplotlib, PNG). Computation modules never import this one, and this one
+imports matplotlib only inside its functions (figures are ``matplotlib.figure.Figure``s, not
+pyplot's, so that drawing one never changes the backend of a notebook or a GUI).
 
-Closed-loop runs get the paper's Figs. 8-10 (``closed_loop_plots``: paths in both images, errors
-and speed over time, the path on the surface), and hardware-in-the-loop runs their loop timing
-(``loop_timing.png``: period and jitter per paced step); sweeps get the paper's Table I as a
-heat map, or a line plot for one swept key (``sweep_plots``). Lengths are drawn in mm, images in
-px.
+Closed-loop runs get the paper's Figs. 8-10 (``closed_loop_plots``: paths in both images with
+the error drawn to scale in a zoomed inset, errors and speed over time, the path in 3D and on
+the surface) and, when asked, the run as an animation in both images (Figs. 7 and 11,
+``cosim.files.animation``); hardware-in-the-loop runs their loop timing (``loop_timing.png``);
+sweeps the paper's Table I as a heat map, or a plot against the one swept key
+(``sweep_plots``); studies their parameters (``parameters_plot``) and Table I beside the
+paper's on one colour scale (``heatmap_pair_plots``). Lengths are drawn in mm, images in px;
+every axis says its unit. Each ``*_plot`` writes the figure its ``*_figure`` draws.
 """
 
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from cosim.files.results import write_atomic  # noqa: E402
+from cosim.files.results import write_atomic
 
 if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.colors import Normalize
+    from matplotlib.figure import Figure
+
     from cosim.run.closed_loop import RunResult
     from cosim.run.scenario import Scenario
 
 __all__ = [
+    "axis_label",
     "closed_loop_plots",
     "errors_plot",
+    "heatmap_norm",
+    "heatmap_pair_plots",
+    "image_references",
     "loop_timing_plot",
+    "new_figure",
+    "parameters_figure",
+    "parameters_plot",
+    "path3d_figure",
     "path3d_plot",
+    "paths_figure",
     "paths_plot",
     "plant_sweep_plot",
     "save_figure",
+    "setting_unit",
+    "speed_figure",
     "speed_plot",
+    "sweep_heatmap_figure",
     "sweep_heatmap_plot",
+    "sweep_line_figure",
     "sweep_line_plot",
     "sweep_plots",
 ]
 
 SIDES = ("left", "right")
+TIME_MAP = "viridis"          # colour of time (a deforming target's references)
+SNAPSHOTS = 5                 # references of a deforming target drawn bold, with the spot
+ERROR_COLOR = "C3"            # the performed path and the error
+INSET_BAND = 0.42             # share of an image panel's width kept for the error inset
 
 
-def save_figure(figure: plt.Figure, path: Path) -> None:
-    """Save a figure as PNG, completely or not at all."""
+# ---- figures ----
+
+def new_figure(width: float, height: float, **options: Any) -> Figure:
+    """A matplotlib Figure (inches) with constrained layout, outside pyplot."""
+    from matplotlib.figure import Figure
+
+    return Figure(figsize=(width, height), layout=options.pop("layout", "constrained"),
+                  **options)
+
+
+def save_figure(figure: Figure, path: Path) -> None:
+    """Save a figure as PNG (110 dpi), completely or not at all (a pyplot figure is closed)."""
     import io
+    import sys
 
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png", dpi=110)
-    plt.close(figure)
+    if "matplotlib.pyplot" in sys.modules:
+        sys.modules["matplotlib.pyplot"].close(figure)
     write_atomic(Path(path), buffer.getvalue())
+
+
+# ---- units of scenario keys ----
+
+_SUFFIX_UNITS = {"_deg": "deg", "_mm": "mm", "_px": "px", "_s": "s", "_hz": "Hz", "_ms": "ms"}
+_DOC_UNIT = re.compile(r"\(([^(),]+?)(?:,[^()]*)?\)\s*$|^\(([^(),]+?)(?:,[^()]*)?\)")
+_UNIT_WORDS = {"m", "mm", "px", "rad", "s", "deg", "Hz", "m/s", "mm/s", "1/s"}
+_MODELS = {"mirror": "MirrorS334", "target": "DeformableTarget"}
+
+
+def _fmu_unit(section: str, key: str) -> str | None:
+    """The unit of a plant parameter, from its model's ``variables.toml``."""
+    import tomllib
+
+    from fmu.build import REPO_ROOT
+
+    path = REPO_ROOT / "models" / _MODELS[section] / "variables.toml"
+    if not path.is_file():
+        return None
+    variables = tomllib.loads(path.read_text()).get("variable", [])
+    found = next((v for v in variables if v.get("name") == key), None)
+    return None if found is None else found.get("unit", "")
+
+
+def _declared(section: str, key: str) -> tuple[str, str] | None:
+    """(unit, doc) of a scenario key as the schema or a controller declares it."""
+    from controllers.registry import CONTROLLERS, controller_settings
+    from cosim.run.scenario import SCHEMA
+
+    if section == "controller":
+        for name in CONTROLLERS:
+            spec = controller_settings(name).get(key)
+            if spec is not None:
+                return spec.unit, spec.doc
+        return None
+    spec = SCHEMA.get(section, {}).get(key)
+    return None if spec is None else (spec.unit, spec.doc)
+
+
+def setting_unit(key: str) -> str:
+    """The unit of a scenario key ``section.key`` (``controller.speed`` -> ``m/s``): declared
+    in the schema, a controller's settings or the plant's variables; else from its name
+    (``_deg``, ``_mm``...) or its description (``"master step (s)"``); ``relative`` for a
+    relative error; ``1`` when dimensionless or unknown."""
+    if key.endswith("_error"):  # calibration.focal_error, D^-1's .relative_error
+        return "relative"
+    section, _, name = key.partition(".")
+    if section in _MODELS:
+        unit = _fmu_unit(section, name)
+        if unit:
+            return unit
+    declared = _declared(section, name)
+    if declared and declared[0]:
+        return declared[0]
+    for suffix, unit in _SUFFIX_UNITS.items():
+        if name.endswith(suffix):
+            return unit
+    doc = declared[1].strip() if declared else ""
+    if doc in _UNIT_WORDS:
+        return doc
+    match = _DOC_UNIT.search(doc)
+    if match and (match.group(1) or match.group(2)).strip() in _UNIT_WORDS:
+        return (match.group(1) or match.group(2)).strip()
+    return "1"
+
+
+def axis_label(key: str, values: Sequence[Any] = (0.0,)) -> str:
+    """An axis label for a swept or drawn scenario key: ``controller.speed (m/s)``; a key whose
+    values are not numbers is a category (no unit)."""
+    return f"{key} ({setting_unit(key)})" if _numeric(values) else f"{key} (category)"
+
+
+def _numeric(values: Sequence[Any]) -> bool:
+    return all(isinstance(v, int | float) and not isinstance(v, bool) for v in values)
 
 
 def plant_sweep_plot(series: dict[str, np.ndarray], markers_px: dict[str, np.ndarray],
                      path: Path) -> None:
     """Mirror command vs response, the spot on the target, and what each camera saw."""
-    fig, axes = plt.subplots(2, 2, figsize=(11, 8))
+    fig = new_figure(11, 8)
+    axes = fig.subplots(2, 2)
     t = series["time"]
     ax = axes[0, 0]
     for axis, color in (("a", "C0"), ("b", "C1")):
@@ -67,11 +177,13 @@ def plant_sweep_plot(series: dict[str, np.ndarray], markers_px: dict[str, np.nda
     ax.legend(fontsize=8)
     ax = axes[0, 1]
     hit = series["target.spot_hit"] > 0
-    ax.plot(series["target.spot_x"][hit] * 1e3, series["target.spot_y"][hit] * 1e3, lw=0.8)
+    ax.plot(series["target.spot_x"][hit] * 1e3, series["target.spot_y"][hit] * 1e3, lw=0.8,
+            label="spot")
     ax.plot(series["target.spot_x"][~hit] * 1e3, series["target.spot_y"][~hit] * 1e3, "r.",
             ms=2, label="miss")
     ax.set(xlabel="x (mm)", ylabel="y (mm)", title="Spot on the target (world frame)",
            aspect="equal")
+    ax.legend(fontsize=8)
     for ax, name in ((axes[1, 0], "left"), (axes[1, 1], "right")):
         seen = series[f"{name}.spot_visible"] > 0
         uv = markers_px[name].reshape(-1, 2)
@@ -81,16 +193,16 @@ def plant_sweep_plot(series: dict[str, np.ndarray], markers_px: dict[str, np.nda
         ax.set(xlim=(0, 640), ylim=(480, 0), aspect="equal", xlabel="u (px)", ylabel="v (px)",
                title=f"{name.capitalize()} camera")
         ax.legend(fontsize=8, loc="lower right")
-    fig.tight_layout()
     save_figure(fig, path)
 
 
 # ---- closed-loop runs (the paper's Figs. 8-10) ----
 
-def closed_loop_plots(result: RunResult, out_dir: Path, *,
-                      scenario: Scenario | None = None) -> list[Path]:
+def closed_loop_plots(result: RunResult, out_dir: Path, *, scenario: Scenario | None = None,
+                      animation: bool = False) -> list[Path]:
     """Write ``paths.png``, ``errors.png``, ``speed.png`` and ``path3d.png`` into ``out_dir``,
-    and ``loop_timing.png`` for a run with a paced (hardware) mirror.
+    ``loop_timing.png`` for a run with a paced (hardware) mirror, and with ``animation`` the
+    run in both images (``animation.gif``).
 
     Parameters
     ----------
@@ -101,6 +213,8 @@ def closed_loop_plots(result: RunResult, out_dir: Path, *,
     scenario : Scenario, optional
         The run's scenario: its name goes into the titles, its ``scenario.settle_time`` (s) is
         marked on the error and speed plots and ``controller.speed`` (m/s) is drawn as v0.
+    animation : bool
+        Also write the animation (a few seconds of drawing; off in sweeps).
 
     Returns
     -------
@@ -111,14 +225,20 @@ def closed_loop_plots(result: RunResult, out_dir: Path, *,
     settle = scenario["scenario"]["settle_time"] if scenario else None
     v0 = scenario["controller"]["speed"] * 1e3 if scenario else None
     paths = [out_dir / f"{name}.png" for name in ("paths", "errors", "speed", "path3d")]
-    paths_plot(result, paths[0], title=title)
+    paths_plot(result, paths[0], title=title, settle_time=settle)
     errors_plot(result.frames, paths[1], settle_time=settle, title=title)
-    speed_plot(result.frames, paths[2], speed_mm_s=v0, settle_time=settle, title=title)
+    speed_plot(result.frames, paths[2], speed_mm_s=v0, settle_time=settle, title=title,
+               deforming=_deforming(result))
     path3d_plot(result, paths[3], title=title)
     trace = getattr(result, "loop_trace", None)  # HIL (gcs-hardening): loop_timing.png
     if trace and np.any(np.isfinite(trace.get("period_s", ()))):
         paths.append(out_dir / "loop_timing.png")
         loop_timing_plot(trace, result.loop_timing["period_nominal_s"], paths[-1], title=title)
+    if animation:
+        from cosim.files.animation import write_animation
+
+        written = write_animation(result, out_dir, title=title)
+        paths += [written] if written else []
     return paths
 
 
@@ -127,37 +247,198 @@ def _image_size(result: RunResult, side: str) -> tuple[float, float]:
     return float(camera.get("width", 640)), float(camera.get("height", 480))
 
 
-def _references_differ(references: Mapping[str, Mapping[str, np.ndarray]], key: str) -> bool:
-    first, last = references.get("first"), references.get("last")
-    return bool(first and last and not np.allclose(first[key], last[key], equal_nan=True))
+def _track(result: RunResult) -> np.ndarray:
+    """The reference markers at every frame (F, N, 3) in m; the first and last reference when
+    the run did not keep them all."""
+    track = getattr(result, "reference_track", None)
+    if track is not None and len(track) and len(track) == len(result.frames["time"]):
+        return np.asarray(track, float)
+    refs = [result.references[k]["world"] for k in ("first", "last") if k in result.references]
+    return np.stack(refs) if refs else np.empty((0, 0, 3))
 
 
-def paths_plot(result: RunResult, path: Path, title: str = "") -> None:
-    """Left and right images side by side: the reference path at the first (and, if it moved,
-    the last) frame, and the performed path (the true spot's projections), in image bounds."""
-    fig, axes = plt.subplots(1, 2, figsize=(12, 5))
-    frames, references = result.frames, result.references
-    moved = _references_differ(references, "left") or _references_differ(references, "right")
+def _deforming(result: RunResult) -> bool:
+    """Whether the reference path moved during the run (more than 1 nm)."""
+    track = _track(result)
+    return bool(len(track) > 1 and np.max(np.ptp(track, axis=0)) > 1e-9)
+
+
+def _track_times(result: RunResult, track: np.ndarray) -> np.ndarray:
+    times = np.asarray(result.frames["time"], float)
+    if len(track) == len(times):
+        return times
+    return np.array([times[0], times[-1]])[: len(track)] if len(times) else np.zeros(len(track))
+
+
+def image_references(result: RunResult) -> dict[str, np.ndarray]:
+    """The reference path in each image at every frame (F, N, 2) in px: the reference markers
+    projected by the true cameras (the first and last frame's only, without the scene)."""
+    track = _track(result)
+    if result.scene is None or not track.size:
+        return {side: np.stack([result.references[k][side] for k in ("first", "last")
+                                if k in result.references]) for side in SIDES}
+    from cosim.run.metrics import project
+
+    count = track.shape[1]
+    return {side: project(track.reshape(-1, 3), result.scene.parameters[side])[0]
+            .reshape(len(track), count, 2) for side in SIDES}
+
+
+def _snapshots(count: int, snapshots: int = SNAPSHOTS) -> np.ndarray:
+    """Indices of ``snapshots`` frames spread evenly over ``count``, first and last included."""
+    return np.unique(np.linspace(0, count - 1, min(count, snapshots)).round().astype(int))
+
+
+def _time_colors(times: np.ndarray) -> tuple[Any, Any]:
+    """(norm, colormap) for colouring by time (s)."""
+    from matplotlib import colormaps
+    from matplotlib.colors import Normalize
+
+    low, high = (float(times[0]), float(times[-1])) if len(times) else (0.0, 1.0)
+    return Normalize(low, high if high > low else low + 1.0), colormaps[TIME_MAP]
+
+
+def _draw_references(ax: Axes, references: np.ndarray, times: np.ndarray,
+                     spot: np.ndarray | None = None) -> Any:
+    """A static reference in black; a deforming one at every frame, thin and coloured by time,
+    bold at a few snapshots where the spot at that time is marked in the same colour. Returns
+    the colour mapping (None for a static reference)."""
+    from matplotlib.collections import LineCollection
+
+    if len(references) == 1 or np.max(np.ptp(references, axis=0)) < 1e-9:
+        ax.plot(*references[0].T, "k.-", lw=0.8, ms=3, label="reference (markers)")
+        return None
+    norm, cmap = _time_colors(times)
+    ax.add_collection(LineCollection(references, colors=cmap(norm(times)), lw=0.5, alpha=0.35,
+                                     label="reference at every frame (colour: time)"))
+    for n, k in enumerate(_snapshots(len(references))):
+        color = cmap(norm(times[k]))
+        ax.plot(*references[k].T, ".-", color=color, lw=1.3, ms=2.5,
+                label="reference at the marked times" if n == 0 else None)
+        if spot is not None and k < len(spot):
+            ax.plot(*spot[k], "o", mfc=color, mec="k", ms=7, zorder=5,
+                    label="spot at the marked times" if n == 0 else None)
+    return norm, cmap
+
+
+def _view(references: np.ndarray, spot: np.ndarray, margin: float = 0.08,
+          minimum: float = 20.0) -> tuple[tuple[float, float], tuple[float, float]]:
+    """(u, v) limits around the references and the spot's path, with a margin."""
+    points = np.concatenate([references.reshape(-1, 2), spot.reshape(-1, 2)])
+    points = points[np.all(np.isfinite(points), axis=1)]
+    low, high = points.min(axis=0), points.max(axis=0)
+    pad = np.maximum((high - low).max() * margin, minimum / 2)
+    return (low[0] - pad, high[0] + pad), (low[1] - pad, high[1] + pad)
+
+
+def paths_figure(result: RunResult, title: str = "", settle_time: float | None = None) -> Figure:
+    """The left image above the right one (the paper's Fig. 8), each around the paths: the
+    reference (every frame's, for a deforming target), the performed path (the true spot's
+    projections), and beside them an inset that zooms on the frame with the largest error
+    after convergence, the error drawn to scale."""
+    fig = new_figure(10, 10.5)
+    axes = fig.subplots(2, 1)
+    frames, references = result.frames, image_references(result)
+    times = _track_times(result, references["left"])
+    colors = None
     for ax, side in zip(axes, SIDES, strict=True):
-        if "first" in references:
-            ax.plot(*references["first"][side].T, "k.-", lw=0.8, ms=3,
-                    label="reference, first frame" if moved else "reference")
-        if moved:
-            ax.plot(*references["last"][side].T, ".-", color="0.55", lw=0.8, ms=3,
-                    label="reference, last frame")
-        u, v = frames[f"true_{side}_u"], frames[f"true_{side}_v"]
-        ax.plot(u, v, color="C3", lw=1.0, label="performed (true spot)")
-        ax.plot(u[:1], v[:1], "o", color="C2", ms=5, label="start")
+        spot = np.column_stack([frames[f"true_{side}_u"], frames[f"true_{side}_v"]])
+        colors = _draw_references(ax, references[side], times, spot) or colors
+        ax.plot(*spot.T, color=ERROR_COLOR, lw=1.0, label="performed (true spot)")
+        ax.plot(*spot[:1].T, "o", color="C2", ms=5, label="start")
         width, height = _image_size(result, side)
-        ax.set(xlim=(0, width), ylim=(height, 0), aspect="equal", xlabel="u (px)",
-               ylabel="v (px)", title=f"{side.capitalize()} image")
-        ax.legend(fontsize=8, loc="lower right")
+        (u0, u1), (v0, v1) = _view(references[side], spot)
+        u1 = u0 + (u1 - u0) / (1 - INSET_BAND)  # room for the inset on the right
+        if u0 < 0 or v0 < 0 or u1 > width or v1 > height:
+            ax.add_patch(_frame_patch(width, height))
+        ax.set(xlim=(u0, u1), ylim=(v1, v0), aspect="equal", xlabel="u (px)", ylabel="v (px)",
+               title=f"{side.capitalize()} image ({width:g} x {height:g} px), around the path")
+        if len(spot):
+            _error_inset(ax, side, result, references[side], spot, settle_time)
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncols=3)
+    if colors is not None:
+        fig.colorbar(_mappable(*colors), ax=axes.tolist(), label="time (s)", shrink=0.6)
     fig.suptitle(title)
-    fig.tight_layout()
-    save_figure(fig, path)
+    return fig
 
 
-def _mark_settle(ax: plt.Axes, settle_time: float | None) -> None:
+def _frame_patch(width: float, height: float) -> Any:
+    from matplotlib.patches import Rectangle
+
+    return Rectangle((0, 0), width, height, fill=False, ec="0.6", ls="--", lw=0.8,
+                     label="image border")
+
+
+def _mappable(norm: Any, cmap: Any) -> Any:
+    from matplotlib.cm import ScalarMappable
+
+    return ScalarMappable(norm=norm, cmap=cmap)
+
+
+def paths_plot(result: RunResult, path: Path, title: str = "",
+               settle_time: float | None = None) -> None:
+    """Write ``paths_figure`` as PNG."""
+    save_figure(paths_figure(result, title, settle_time), path)
+
+
+def _worst_frame(errors: np.ndarray, times: np.ndarray, settle_time: float | None) -> int:
+    """The frame of the largest error after the settle time (of the whole run if none)."""
+    known = np.isfinite(errors)
+    late = known & (times >= (settle_time or 0.0))
+    pool = late if late.any() else known
+    if not pool.any():
+        return 0
+    return int(np.flatnonzero(pool)[np.argmax(errors[pool])])
+
+
+def _error_inset(ax: Axes, side: str, result: RunResult, references: np.ndarray,
+                 spot: np.ndarray, settle_time: float | None) -> Axes:
+    """An inset zoomed on the frame with the largest image error after convergence: the
+    reference curve there (the spline through the markers that the error is measured to), the
+    true spot and the error from it to the curve, to scale, in px relative to the spot."""
+    from controllers.path import PathCurve
+
+    frames = result.frames
+    key = "L" if side == "left" else "R"
+    k = _worst_frame(np.asarray(frames[f"e_{key}_px"], float), frames["time"], settle_time)
+    reference = references[min(k, len(references) - 1)]
+    curve = PathCurve(reference)
+    hit = curve.closest(spot[k])
+    error = float(np.hypot(*(hit.point - spot[k])))
+    half = max(3.0 * error, 0.01)
+    step = half / max(float(curve.evaluate(hit.sigma).ds_dsigma), 1e-12)
+    low, high = curve.sigma_range
+    sigma = np.linspace(max(low, hit.sigma - 2 * step), min(high, hit.sigma + 2 * step), 200)
+    dense = curve.evaluate(sigma).point - spot[k]
+    inset = ax.inset_axes([1 - INSET_BAND + 0.06, 0.16, INSET_BAND - 0.08, 0.68])
+    inset.plot(*dense.T, "k-", lw=1.2, label="reference curve")
+    inset.plot(0, 0, "o", color=ERROR_COLOR, ms=6, label="true spot")
+    inset.plot([0, hit.point[0] - spot[k][0]], [0, hit.point[1] - spot[k][1]], "-",
+               color=ERROR_COLOR, lw=2, label=f"e_{key} (to scale)")
+    inset.set(xlim=(-half, half), ylim=(half, -half), aspect="equal")
+    inset.set_xlabel("Δu (px)", fontsize=7, labelpad=1)
+    inset.set_ylabel("Δv (px)", fontsize=7, labelpad=1)
+    inset.tick_params(labelsize=6, pad=1)
+    inset.set_title(f"zoom at t = {frames['time'][k]:.2f} s: e_{key} = {error:.3g} px",
+                    fontsize=7, pad=2)
+    inset.grid(alpha=0.3)
+    inset.legend(fontsize=6, loc="lower right", framealpha=0.8)
+    inset.set_gid(f"error-inset-{side}")
+    ax.plot(*spot[k], "s", mfc="none", mec=ERROR_COLOR, ms=9, mew=1.2,
+            label="frame zoomed in the inset")
+    ax.add_artist(_link(ax, spot[k], inset))
+    return inset
+
+
+def _link(ax: Axes, point: np.ndarray, inset: Axes) -> Any:
+    """A thin line from a point of ``ax`` to the left edge of its inset."""
+    from matplotlib.patches import ConnectionPatch
+
+    return ConnectionPatch(xyA=tuple(point), coordsA=ax.transData, xyB=(0.0, 0.5),
+                           coordsB=inset.transAxes, color="0.5", lw=0.7, ls="--")
+
+
+def _mark_settle(ax: Axes, settle_time: float | None) -> None:
     if settle_time is not None:
         ax.axvline(settle_time, color="k", ls=":", lw=1, label=f"settle time {settle_time:g} s")
 
@@ -165,59 +446,128 @@ def _mark_settle(ax: plt.Axes, settle_time: float | None) -> None:
 def errors_plot(frames: Mapping[str, np.ndarray], path: Path, settle_time: float | None = None,
                 title: str = "") -> None:
     """e_L and e_R (px) and e_w (mm) at each frame over time, with the settle time marked."""
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    fig = new_figure(9, 6)
+    top, bottom = fig.subplots(2, 1, sharex=True)
     t = frames["time"]
-    top.plot(t, frames["e_L_px"], lw=1, label="e_L")
-    top.plot(t, frames["e_R_px"], lw=1, label="e_R")
+    top.plot(t, frames["e_L_px"], lw=1, label="e_L (left image)")
+    top.plot(t, frames["e_R_px"], lw=1, label="e_R (right image)")
     top.set(ylabel="image error (px)", title=title)
-    bottom.plot(t, frames["e_w_mm"], color="C2", lw=1, label="e_w")
+    bottom.plot(t, frames["e_w_mm"], color="C2", lw=1, label="e_w (3D)")
     bottom.set(xlabel="time (s)", ylabel="3D error e_w (mm)")
     for ax in (top, bottom):
         _mark_settle(ax, settle_time)
         ax.set_ylim(bottom=0)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8, loc="upper right")
-    fig.tight_layout()
     save_figure(fig, path)
 
 
-def speed_plot(frames: Mapping[str, np.ndarray], path: Path, speed_mm_s: float | None = None,
-               settle_time: float | None = None, title: str = "") -> None:
-    """The spot's speed on the surface (mm/s) over time, and the commanded v0 as a line."""
-    fig, ax = plt.subplots(figsize=(9, 4))
-    ax.plot(frames["time"], frames["speed_mm_s"], lw=1, label="achieved speed")
+def speed_figure(frames: Mapping[str, np.ndarray], speed_mm_s: float | None = None,
+                 settle_time: float | None = None, title: str = "",
+                 deforming: bool = False) -> Figure:
+    """The spot's speed (mm/s) over time and v0 as a line. On a deforming target, the speed
+    relative to the surface (``surface_speed_mm_s``) beside the speed in the world, which
+    includes the surface's own motion."""
+    fig = new_figure(9, 4)
+    ax = fig.subplots()
+    t = frames["time"]
+    if deforming and "surface_speed_mm_s" in frames:
+        ax.plot(t, frames["surface_speed_mm_s"], lw=1.2, label="relative to the surface")
+        ax.plot(t, frames["speed_mm_s"], lw=0.9, color="0.5",
+                label="in the world (includes the surface's motion)")
+        ylabel = "spot speed (mm/s)"
+    else:
+        ax.plot(t, frames["speed_mm_s"], lw=1, label="achieved speed")
+        ylabel = "spot speed on the surface (mm/s)"
     if speed_mm_s is not None:
         ax.axhline(speed_mm_s, color="C3", ls="--", lw=1, label=f"v0 = {speed_mm_s:g} mm/s")
     _mark_settle(ax, settle_time)
-    ax.set(xlabel="time (s)", ylabel="speed on the surface (mm/s)", title=title)
+    ax.set(xlabel="time (s)", ylabel=ylabel, title=title)
     ax.set_ylim(bottom=0)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="lower right")
-    fig.tight_layout()
-    save_figure(fig, path)
+    return fig
+
+
+def speed_plot(frames: Mapping[str, np.ndarray], path: Path, speed_mm_s: float | None = None,
+               settle_time: float | None = None, title: str = "",
+               deforming: bool = False) -> None:
+    """Write ``speed_figure`` as PNG."""
+    save_figure(speed_figure(frames, speed_mm_s, settle_time, title, deforming), path)
+
+
+def _equal_box(ax: Axes, points: np.ndarray, floor: float = 0.15) -> None:
+    """Limits and box of a 3D axes so that one mm is as long on every axis; an axis thinner
+    than ``floor`` times the widest is widened to that (a flat path keeps some depth)."""
+    low, high = np.nanmin(points, axis=0), np.nanmax(points, axis=0)
+    span = np.maximum(high - low, floor * max(float(np.max(high - low)), 1e-9))
+    centre = (low + high) / 2
+    ax.set_xlim(centre[0] - span[0] / 2, centre[0] + span[0] / 2)
+    ax.set_ylim(centre[1] - span[1] / 2, centre[1] + span[1] / 2)
+    ax.set_zlim(centre[2] - span[2] / 2, centre[2] + span[2] / 2)
+    ax.set_box_aspect(tuple(span), zoom=0.82)  # room for the tick and axis labels
+
+
+def path3d_figure(result: RunResult, title: str = "") -> Figure:
+    """The reference path and the true spot in the world frame (mm): in 3D with equal axes,
+    seen from above (x-y) and from the side (x-z). A deforming target's reference is drawn at
+    every frame, coloured by time."""
+    from matplotlib.ticker import MaxNLocator
+
+    fig = new_figure(15.5, 5.6)
+    grid = fig.add_gridspec(1, 4, width_ratios=(1.15, 0.1, 1, 1))  # room for the z label
+    view = fig.add_subplot(grid[0], projection="3d")
+    spot = np.column_stack([result.frames[f"spot_{a}"] for a in "xyz"]) * 1e3
+    track = _track(result) * 1e3
+    times = _track_times(result, track)
+    colors = _draw_references_3d(view, track, times, spot)
+    view.plot(*spot.T, color=ERROR_COLOR, lw=1.0)
+    view.plot(*spot[:1].T, "o", color="C2", ms=5)
+    _equal_box(view, np.concatenate([track.reshape(-1, 3), spot]))
+    view.set_title("3D, equal axes")
+    for axis, name in zip((view.xaxis, view.yaxis, view.zaxis), "xyz", strict=True):
+        axis.set_major_locator(MaxNLocator(4))
+        axis.set_label_text(f"{name} (mm)")
+    view.zaxis.labelpad = 6
+    for n, (i, j) in enumerate(((0, 1), (0, 2)), start=2):
+        ax = fig.add_subplot(grid[n])
+        _draw_references(ax, track[:, :, [i, j]], times, spot[:, [i, j]])
+        ax.plot(spot[:, i], spot[:, j], color=ERROR_COLOR, lw=1.0, label="spot (true)")
+        ax.plot(spot[:1, i], spot[:1, j], "o", color="C2", ms=5, label="start")
+        ax.set(xlabel=f"{'xyz'[i]} (mm)", ylabel=f"{'xyz'[j]} (mm)", aspect="equal")
+        ax.autoscale_view()
+    fig.axes[1].set_title("From above, x-y")
+    fig.axes[2].set_title("From the side, x-z")
+    fig.legend(handles=fig.axes[1].get_legend_handles_labels()[0], fontsize=8,
+               loc="outside lower center", ncols=6)
+    if colors is not None:
+        fig.colorbar(_mappable(*colors), ax=fig.axes, label="time (s)", shrink=0.7)
+    fig.suptitle(title)
+    return fig
+
+
+def _draw_references_3d(ax: Axes, track: np.ndarray, times: np.ndarray,
+                        spot: np.ndarray) -> Any:
+    """``_draw_references`` in a 3D axes."""
+    from mpl_toolkits.mplot3d.art3d import Line3DCollection
+
+    if len(track) == 1 or np.max(np.ptp(track, axis=0)) < 1e-6:
+        ax.plot(*track[0].T, "k.-", lw=0.8, ms=3, label="reference (markers)")
+        return None
+    norm, cmap = _time_colors(times)
+    ax.add_collection3d(Line3DCollection(track, colors=cmap(norm(times)), lw=0.4, alpha=0.3))
+    for n, k in enumerate(_snapshots(len(track))):
+        color = cmap(norm(times[k]))
+        ax.plot(*track[k].T, "-", color=color, lw=1.2,
+                label="reference at the marked times" if n == 0 else None)
+        if k < len(spot):
+            ax.plot(*spot[k][:, None], "o", mfc=color, mec="k", ms=6)
+    return norm, cmap
 
 
 def path3d_plot(result: RunResult, path: Path, title: str = "") -> None:
-    """The reference path on the surface and the true spot, seen from above (x-y) and from the
-    side (x-z), in mm in the world frame."""
-    fig, axes = plt.subplots(1, 2, figsize=(12, 5))
-    spot = np.column_stack([result.frames[f"spot_{a}"] for a in "xyz"]) * 1e3
-    moved = _references_differ(result.references, "world")
-    for ax, (i, j) in zip(axes, ((0, 1), (0, 2)), strict=True):
-        for which, style, color in (("first", ".-", "k"), ("last", ".-", "0.55")):
-            if which in result.references and (which == "first" or moved):
-                world = result.references[which]["world"] * 1e3
-                label = f"reference, {which} frame" if moved else "reference"
-                ax.plot(world[:, i], world[:, j], style, color=color, lw=0.8, ms=3, label=label)
-        ax.plot(spot[:, i], spot[:, j], color="C3", lw=1.0, label="spot (true)")
-        ax.plot(spot[:1, i], spot[:1, j], "o", color="C2", ms=5, label="start")
-        ax.set(xlabel=f"{'xyz'[i]} (mm)", ylabel=f"{'xyz'[j]} (mm)", aspect="equal")
-        ax.legend(fontsize=8)
-    axes[0].set_title("Path on the surface, x-y")
-    axes[1].set_title("Side view, x-z")
-    fig.suptitle(title)
-    fig.tight_layout()
-    save_figure(fig, path)
+    """Write ``path3d_figure`` as PNG."""
+    save_figure(path3d_figure(result, title), path)
 
 
 # ---- sweeps (the paper's Table I) ----
@@ -242,67 +592,201 @@ def _label(value: Any) -> str:
 
 
 def _converged_rms(case: Mapping[str, Any], key: str) -> float:
-    value = case["metrics_converged"][key]["rms"]
+    value = (case.get("metrics_converged") or {}).get(key, {}).get("rms")
     return math.nan if value is None else float(value)
 
 
-def sweep_heatmap_plot(summary: Mapping[str, Any], path: Path) -> None:
-    """Converged RMS e_w (mm) over a two-key grid; cases that did not complete are marked X
-    and the best completed case is outlined."""
-    (row_key, rows), (col_key, cols) = summary["sweep"].items()
+def _heat_grid(summary: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """Converged RMS e_w (mm) and completed-or-not over a two-key sweep, the first key down
+    the rows."""
+    (_, rows), (_, cols) = summary["sweep"].items()
     cases = summary["cases"]  # grid order: the first key outermost
     grid = np.array([_converged_rms(c, "e_w_mm") for c in cases]).reshape(len(rows), len(cols))
     ok = np.array([c["status"] == "completed" for c in cases]).reshape(grid.shape)
-    fig, ax = plt.subplots(figsize=(max(1.1 * len(cols) + 3, 6), 0.8 * len(rows) + 2))
-    image = ax.imshow(np.ma.masked_invalid(np.where(ok, grid, np.nan)), cmap="viridis_r",
-                      origin="lower", aspect="auto")
+    return grid, ok
+
+
+def heatmap_norm(summaries: Sequence[Mapping[str, Any]]) -> Normalize:
+    """One colour scale for the heat maps of several two-key sweeps: their completed cases'
+    RMS e_w (mm), logarithmic when it spans more than a decade."""
+    from matplotlib.colors import LogNorm, Normalize
+
+    values = [grid[ok & np.isfinite(grid) & (grid > 0)] for grid, ok in map(_heat_grid,
+                                                                            summaries)]
+    finite = np.concatenate([*values, np.empty(0)])
+    if not finite.size:
+        return Normalize(0.0, 1.0)
+    low, high = float(finite.min()), float(finite.max())
+    if high > 10 * low:
+        return LogNorm(low, high)
+    return Normalize(low, high if high > low else low + 1.0)
+
+
+def sweep_heatmap_figure(summary: Mapping[str, Any], norm: Normalize | None = None,
+                         failed: str = "not completed") -> Figure:
+    """Converged RMS e_w (mm) over a two-key grid as a table: the first key down the rows from
+    the top (the paper's Table I: alpha1 down, alpha2 across), cases that did not complete
+    marked X, the best completed case outlined; ``norm`` (``heatmap_norm``) to share a colour
+    scale, ``failed`` says what an X is."""
+    from matplotlib import colormaps
+
+    (row_key, rows), (col_key, cols) = summary["sweep"].items()
+    grid, ok = _heat_grid(summary)
+    norm = norm or heatmap_norm([summary])
+    fig = new_figure(max(1.0 * len(cols) + 3.5, 6.5), 0.7 * len(rows) + 2.8)
+    ax = fig.subplots()
+    cmap = colormaps["viridis_r"].with_extremes(bad="0.85")
+    image = ax.imshow(np.ma.masked_invalid(np.where(ok, grid, np.nan)), cmap=cmap, norm=norm,
+                      origin="upper", aspect="auto")
     fig.colorbar(image, ax=ax, label="RMS e_w after convergence (mm)")
+    _annotate_cells(ax, grid, ok, norm)
+    handles = _heatmap_legend(ax, grid, ok, failed)
+    ax.set_xticks(range(len(cols)), [_label(v) for v in cols])
+    ax.set_yticks(range(len(rows)), [_label(v) for v in rows])
+    ax.set(xlabel=axis_label(col_key, cols), ylabel=axis_label(row_key, rows),
+           title=f"{summary['scenario']['name']}: RMS e_w after convergence (mm)")
+    ax.xaxis.set_label_position("top")
+    ax.xaxis.tick_top()
+    ax.title.set_fontsize(10)
+    fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), fontsize=8)
+    return fig
+
+
+def _annotate_cells(ax: Axes, grid: np.ndarray, ok: np.ndarray, norm: Normalize) -> None:
+    """Each cell's value, or X where the case did not complete."""
     for (i, j), value in np.ndenumerate(grid):
         if not ok[i, j]:
             ax.text(j, i, "X", ha="center", va="center", color="C3", fontsize=16,
                     fontweight="bold")
         elif math.isfinite(value):  # dark text on the bright (low) end of viridis_r
-            color = "k" if image.norm(value) < 0.5 else "w"
+            color = "k" if norm(value) < 0.5 else "w"
             ax.text(j, i, f"{value:.3g}", ha="center", va="center", fontsize=8, color=color)
+
+
+def _heatmap_legend(ax: Axes, grid: np.ndarray, ok: np.ndarray, failed: str) -> list:
+    """Outline the best completed case; the legend's handles for every mark drawn."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch, Rectangle
+
+    handles = []
+    if (~ok).any():
+        handles.append(Line2D([], [], ls="none", marker="X", color="C3", ms=9,
+                              label=f"X: {failed}"))
     if np.any(ok & np.isfinite(grid)):
         i, j = np.unravel_index(np.nanargmin(np.where(ok, grid, np.nan)), grid.shape)
-        ax.add_patch(plt.Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, ec="C3", lw=2))
-    ax.set_xticks(range(len(cols)), [_label(v) for v in cols])
-    ax.set_yticks(range(len(rows)), [_label(v) for v in rows])
-    ax.set(xlabel=col_key, ylabel=row_key,
-           title=f"{summary['scenario']['name']}: RMS e_w (X: not completed)")
-    ax.title.set_fontsize(10)
-    fig.tight_layout()
-    save_figure(fig, path)
+        ax.add_patch(Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, ec="C3", lw=2,
+                               gid="best-case"))
+        handles.append(Patch(fill=False, ec="C3", lw=2,
+                             label="red box: lowest RMS e_w of the completed cases"))
+    if np.any(ok & ~np.isfinite(grid)):
+        handles.append(Patch(fc="0.85", label="grey: no value"))
+    return handles
 
 
-def _positions(values: Sequence[Any]) -> tuple[np.ndarray, bool]:
-    numeric = all(isinstance(v, int | float) and not isinstance(v, bool) for v in values)
-    return (np.array(values, float), True) if numeric else (np.arange(len(values), dtype=float),
-                                                            False)
+def sweep_heatmap_plot(summary: Mapping[str, Any], path: Path, norm: Normalize | None = None,
+                       failed: str = "not completed") -> None:
+    """Write ``sweep_heatmap_figure`` as PNG."""
+    save_figure(sweep_heatmap_figure(summary, norm, failed), path)
 
 
-def sweep_line_plot(summary: Mapping[str, Any], path: Path) -> None:
-    """Converged RMS e_w and e_L (mm) against the one swept value; failures marked X."""
+def heatmap_pair_plots(ours: Mapping[str, Any], paper: Mapping[str, Any],
+                       out_dir: Path) -> list[Path]:
+    """``heatmap.png`` (ours) and ``heatmap-paper.png`` (the paper's Table I) on one colour
+    scale; both are two-key sweep summaries over the same grid."""
+    norm = heatmap_norm([ours, paper])
+    paths = [Path(out_dir) / "heatmap.png", Path(out_dir) / "heatmap-paper.png"]
+    sweep_heatmap_plot(ours, paths[0], norm)
+    sweep_heatmap_plot(paper, paths[1], norm, failed="the test failed in the paper")
+    return paths
+
+
+_LINE_METRICS = (("e_w_mm", "RMS e_w (3D)"), ("e_L_mm", "RMS e_L (left image)"),
+                 ("e_R_mm", "RMS e_R (right image)"))
+
+
+def sweep_line_figure(summary: Mapping[str, Any]) -> Figure:
+    """Converged RMS e_w, e_L and e_R (mm) against the one swept value: joined by lines for a
+    number, markers side by side for categories; cases that did not complete marked X."""
     ((key, values),) = summary["sweep"].items()
     cases = summary["cases"]
-    x, numeric = _positions(values)
-    fig, ax = plt.subplots(figsize=(8, 4.5))
-    for metric, label in (("e_w_mm", "RMS e_w"), ("e_L_mm", "RMS e_L"), ("e_R_mm", "RMS e_R")):
-        ax.plot(x, [_converged_rms(c, metric) for c in cases], "o-", lw=1, ms=4, label=label)
+    numeric = _numeric(values)
+    x = np.array(values, float) if numeric else np.arange(len(values), dtype=float)
+    fig = new_figure(8, 4.5)
+    ax = fig.subplots()
+    for n, (metric, label) in enumerate(_LINE_METRICS):
+        y = [_converged_rms(c, metric) for c in cases]
+        if numeric:
+            ax.plot(x, y, "o-", lw=1, ms=4, label=label)
+        else:  # no line across categories: each metric's markers beside the others
+            ax.plot(x + (n - 1) * 0.12, y, "o", ms=6, label=label)
     failed = np.array([c["status"] != "completed" for c in cases])
     if failed.any():
         ax.plot(x[failed], np.full(failed.sum(), 0.03), "X", color="C3", ms=10,
                 transform=ax.get_xaxis_transform(), label="not completed")
     if not numeric:
         ax.set_xticks(x, [_label(v) for v in values])
-    ax.set(xlabel=key, ylabel="after convergence (mm)",
+        ax.set_xlim(x[0] - 0.5, x[-1] + 0.5)
+    ax.set(xlabel=axis_label(key, values), ylabel="RMS error after convergence (mm)",
            title=f"{summary['scenario']['name']}: errors against {key}")
     ax.set_ylim(bottom=0)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    save_figure(fig, path)
+    return fig
+
+
+def sweep_line_plot(summary: Mapping[str, Any], path: Path) -> None:
+    """Write ``sweep_line_figure`` as PNG."""
+    save_figure(sweep_line_figure(summary), path)
+
+
+# ---- studies ----
+
+def _bin_positions(bins: Sequence[Mapping[str, Any]]) -> tuple[np.ndarray, list[str] | None]:
+    """Bin centres, or positions 0.. and labels when the bins are categories."""
+    if all(_numeric((b["low"], b["high"])) for b in bins):
+        return np.array([(b["low"] + b["high"]) / 2 for b in bins], float), None
+    return np.arange(len(bins), dtype=float), [_label(b["low"]) for b in bins]
+
+
+def parameters_figure(summary: Mapping[str, Any]) -> Figure:
+    """Per varied parameter, side by side: the success rate (0..1) and the median RMS e_w of
+    the completed cases (mm, from 0, so that noise does not look like a trend), each point
+    with its case count; the envelope limit, if any, as a dotted line."""
+    keys = list(summary["by_parameter"])
+    fig = new_figure(11, 2.8 * len(keys) + 0.6)
+    axes = fig.subplots(len(keys), 2, squeeze=False)
+    limits = (summary.get("envelope") or {}).get("limits", {})
+    for (rate_ax, rms_ax), key in zip(axes, keys, strict=True):
+        bins = summary["by_parameter"][key]
+        x, labels = _bin_positions(bins)
+        rate = [math.nan if b["success_rate"] is None else b["success_rate"] for b in bins]
+        rms = [math.nan if b["rms_e_w_mm_median"] is None else b["rms_e_w_mm_median"]
+               for b in bins]
+        style = "o-" if labels is None else "o"
+        rate_ax.plot(x, rate, style, color="C0", label="success rate")
+        rms_ax.plot(x, rms, style, color="C3", label="median RMS e_w (completed cases)")
+        for b, xi, yi in zip(bins, x, rate, strict=True):
+            rate_ax.annotate(f"{b['cases']}", (xi, yi), textcoords="offset points",
+                             xytext=(0, 5), ha="center", fontsize=7, color="0.3")
+        rate_ax.set(ylabel="success rate (share)", ylim=(-0.05, 1.12))
+        rms_ax.set(ylabel="median RMS e_w (mm)")
+        rms_ax.set_ylim(bottom=0, top=max(np.nanmax(rms + [0.0]) * 1.25, 1e-3))
+        for ax in (rate_ax, rms_ax):
+            ax.set_xlabel(axis_label(key, labels or ()))
+            if labels is not None:
+                ax.set_xticks(x, labels)
+            if limits.get(key) is not None:
+                ax.axvline(limits[key], color="k", ls=":", lw=1, label="envelope limit")
+            ax.grid(alpha=0.3)
+            ax.legend(loc="lower left", fontsize=7)
+    fig.suptitle(f"{summary['study']}: success rate and RMS e_w per parameter "
+                 "(numbers: cases per point)", fontsize=10)
+    return fig
+
+
+def parameters_plot(summary: Mapping[str, Any], path: Path) -> None:
+    """Write ``parameters_figure`` as PNG (``parameters.png`` of a study)."""
+    save_figure(parameters_figure(summary), path)
 
 
 # ---- hardware in the loop (gcs-hardening): the paced loop's period and jitter ----
@@ -319,7 +803,8 @@ def loop_timing_plot(trace: Mapping[str, np.ndarray], nominal: float, path: Path
     period = np.asarray(trace["period_s"], float) * 1e3
     late = np.asarray(trace.get("late_s", np.zeros_like(period)), float)
     steps = np.arange(len(period))
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(9, 6))
+    fig = new_figure(9, 6)
+    top, bottom = fig.subplots(2, 1)
     top.plot(steps, period, lw=0.7, label="period")
     top.axhline(nominal * 1e3, color="k", ls="--", lw=1, label=f"nominal {nominal * 1e3:g} ms")
     missed = late > 0
@@ -327,14 +812,14 @@ def loop_timing_plot(trace: Mapping[str, np.ndarray], nominal: float, path: Path
         shown = np.where(np.isnan(period), nominal * 1e3, period)
         top.plot(steps[missed], shown[missed], "x", color="C3", ms=5,
                  label=f"deadline missed ({int(missed.sum())})")
-    top.set(xlabel="step", ylabel="period (ms)", title=title or "Paced loop: period per step")
+    top.set(xlabel="paced step (count)", ylabel="period (ms)",
+            title=title or "Paced loop: period per step")
     top.grid(alpha=0.3)
     top.legend(fontsize=8, loc="upper right")
     jitter = period[~np.isnan(period)] - nominal * 1e3
     bottom.hist(jitter, bins=min(60, max(len(jitter) // 5, 5)), color="C0")
     rms = float(np.sqrt(np.mean(jitter ** 2))) if len(jitter) else math.nan
-    bottom.set(xlabel="jitter: period - nominal (ms)", ylabel="steps",
+    bottom.set(xlabel="jitter: period - nominal (ms)", ylabel="steps (count)",
                title=f"jitter RMS {rms:.3g} ms, max {np.max(np.abs(jitter), initial=0):.3g} ms")
     bottom.grid(alpha=0.3)
-    fig.tight_layout()
     save_figure(fig, path)

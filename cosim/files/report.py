@@ -75,7 +75,8 @@ class _Runs:
             self.log(f"running {folder} ...")
             self.done[folder] = run_scenario(load_scenario(scenario, overrides),
                                              self.root / folder, fmu_dir=self.fmu_dir,
-                                             workers=self.workers, progress=False)
+                                             workers=self.workers, progress=False,
+                                             animation=False)
         return self.done[folder]
 
 

@@ -23,10 +23,17 @@ import numpy as np
 
 from fmu.build import REPO_ROOT
 
-__all__ = ["environment_info", "write_atomic", "write_csv", "write_json"]
+__all__ = ["FRAME_COLUMNS", "environment_info", "frame_columns", "write_atomic", "write_csv",
+           "write_frames", "write_json"]
 
 PACKAGES = ("lasersteer", "fmpy", "numpy", "scipy", "control", "opencv-python-headless",
             "matplotlib")
+# frames.csv, for people: time; the errors (3D, then each image in px and mm); the speed (in
+# the world, and relative to the surface); where the spot is along the path; the true spot in
+# the world (m) and in each image (px); then the controller's own columns, as it names them
+FRAME_COLUMNS = ("time", "e_w_mm", "e_L_px", "e_R_px", "e_L_mm", "e_R_mm", "speed_mm_s",
+                 "surface_speed_mm_s", "path_sigma", "path_distance_mm", "spot_x", "spot_y",
+                 "spot_z", "true_left_u", "true_left_v", "true_right_u", "true_right_v")
 
 
 def write_atomic(path: Path, data: bytes) -> None:
@@ -46,6 +53,18 @@ def write_csv(path: Path, columns: Mapping[str, np.ndarray]) -> None:
     writer.writerow(names)
     writer.writerows([repr(float(v)) for v in row] for row in rows)
     write_atomic(path, text.getvalue().encode())
+
+
+def frame_columns(frames: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """A run's frame table in ``FRAME_COLUMNS`` order, the columns it does not list after them
+    in their own order (those of ``FRAME_COLUMNS`` it lacks are left out)."""
+    first = [name for name in FRAME_COLUMNS if name in frames]
+    return {name: frames[name] for name in [*first, *(n for n in frames if n not in first)]}
+
+
+def write_frames(path: Path, frames: Mapping[str, np.ndarray]) -> None:
+    """``frames.csv``: one row per camera frame, the columns in ``frame_columns`` order."""
+    write_csv(path, frame_columns(frames))
 
 
 def _jsonable(value: Any) -> Any:

@@ -23,6 +23,7 @@ from cosim.run.metrics import (
     path_coverage,
     project,
     summarize,
+    surface_speed,
 )
 from cosim.run.plant import marker_count_of, open_plant, plant_connections
 from cosim.run.scenario import Scenario
@@ -68,6 +69,8 @@ class RunResult:
     reason: str = ""
     message: str = ""                        # why a run ended early (HIL), one line
     loop_trace: dict[str, np.ndarray] = field(default_factory=dict)  # HIL: period_s, late_s
+    # the reference path's markers at every recorded frame, (frames, N, 3) in m (the world)
+    reference_track: np.ndarray = field(default_factory=lambda: np.empty((0, 0, 3)))
 
 
 class _FrameReader:
@@ -256,6 +259,8 @@ def _result(outcome: str, series: dict, loop: _FrameLoop, scene: Scene,
     if loop.frames:  # the image errors of all frames at once, after the run
         spots = np.column_stack([table[f"spot_{a}"] for a in "xyz"])
         table.update(loop.truth.image_errors(spots, loop.markers))
+    track = np.stack(loop.markers) if loop.markers else np.empty((0, scene.marker_count, 3))
+    table["surface_speed_mm_s"] = surface_speed(series, table, track, scene.frame_period)
     whole, converged = summarize(table, table["time"], settings["settle_time"])
     coverage = 0.0
     if loop.frames:
@@ -268,7 +273,8 @@ def _result(outcome: str, series: dict, loop: _FrameLoop, scene: Scene,
     if message:  # ended early: the bridge's or Ctrl-C's reason
         reason = f"{message}; {followed_share(coverage)}"
     return RunResult(status, series, table, whole, converged, loop.events, scene,
-                     loop.references, coverage=coverage, reason=reason, message=message)
+                     loop.references, coverage=coverage, reason=reason, message=message,
+                     reference_track=track)
 
 
 def _frame_table(frames: list[dict], series: dict, scene: Scene) -> dict[str, np.ndarray]:

@@ -20,7 +20,7 @@ from controllers.cubic_spline import cubic_coefficients, evaluate
 from controllers.path import PathCurve
 
 __all__ = ["METRIC_KEYS", "GroundTruth", "frame_errors", "path_coverage", "path_position",
-           "statistics", "summarize"]
+           "statistics", "summarize", "surface_speed"]
 
 METRIC_KEYS = ("e_L_px", "e_R_px", "e_L_mm", "e_R_mm", "e_w_mm", "speed_mm_s")
 TRACKING_WINDOW = 3.0    # markers: how far the followed branch may move between two frames
@@ -172,6 +172,56 @@ def frame_errors(spot: np.ndarray, markers: np.ndarray, cameras: dict[str, dict]
     images = truth.image_errors(spot[None, :], [markers])
     return {**truth.track(spot, markers, hint, window),
             **{k: float(v[0]) for k, v in images.items() if k.startswith("e_")}}
+
+
+def _path_points(track: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    """Each frame's path point at its parameter: markers (F, N, 3) linearly interpolated at
+    sigma (F,) (marker-index units) -> (F, 3)."""
+    sigma = np.clip(sigma, 0.0, track.shape[1] - 1)
+    index = np.minimum(np.floor(sigma).astype(int), track.shape[1] - 2)
+    share = (sigma - index)[:, None]
+    frames = np.arange(len(track))
+    return (1 - share) * track[frames, index] + share * track[frames, index + 1]
+
+
+def surface_speed(series: dict[str, np.ndarray], frames: dict[str, np.ndarray],
+                  track: np.ndarray, frame_period: float) -> np.ndarray:
+    """The spot's speed relative to the surface (mm/s) at each frame, NaN at the first.
+
+    As ``speed_mm_s``, the mean over the frame period that ends at the frame of the spot's
+    speed at each master step, but of its motion minus that of the surface point under it:
+    the path's point at the spot's place along it (``path_sigma`` at the period's start),
+    which moves with the surface since the markers ride on it (their motion over the period,
+    interpolated at that place, spread evenly over its steps). On a static target it is
+    ``speed_mm_s``.
+
+    Parameters
+    ----------
+    series : dict
+        The master's series: ``time`` (s) and ``target.spot_x/y/z`` (m) per step.
+    frames : dict
+        The frame table: ``time`` (s) and ``path_sigma`` (markers) per frame.
+    track : ndarray, shape (frames, N, 3)
+        The markers at each frame (m).
+    frame_period : float
+        s.
+    """
+    times, frame_times = series["time"], frames["time"]
+    out = np.full(len(frame_times), np.nan)
+    if len(frame_times) < 2 or track.shape[1] < 2:
+        return out
+    spot = np.column_stack([series[f"target.spot_{a}"] for a in "xyz"])
+    velocity = np.diff(spot, axis=0) / np.diff(times)[:, None]
+    sigma = frames["path_sigma"][:-1]
+    drift = ((_path_points(track[1:], sigma) - _path_points(track[:-1], sigma))
+             / np.diff(frame_times)[:, None])
+    ends = np.searchsorted(times, frame_times)
+    starts = np.searchsorted(times, frame_times - frame_period)
+    for k in range(1, len(frame_times)):
+        a, b = max(starts[k], 0), ends[k]
+        if b > a:
+            out[k] = np.mean(np.linalg.norm(velocity[a:b] - drift[k - 1], axis=1)) * 1e3
+    return out
 
 
 def statistics(values: np.ndarray) -> dict[str, float]:
