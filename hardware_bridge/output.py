@@ -119,7 +119,7 @@ def bode_plot(measured: Any, model: Any, fitted: Any, path: Path,
         phase.semilogx(dense, np.degrees(np.unwrap(np.angle(curve))), style, label=label)
     gain.semilogx(f, measured.gain_db, "C0o", label="measured")
     phase.semilogx(f, measured.phase_deg, "C0o", label="measured")
-    gain.axhline(-3.0103, color="0.6", lw=0.8, ls=":")
+    gain.axhline(-3.0103, color="0.4", lw=0.9, ls=":", label="-3 dB (half power): bandwidth")
     gain.set(ylabel="gain (dB)", title=title)
     phase.set(xlabel="frequency (Hz)", ylabel="phase (deg)")
     for ax in (gain, phase):

@@ -66,7 +66,7 @@ def single(tmp_path_factory: pytest.TempPathFactory, fmu_dir: Path) -> tuple[Pat
 
 def test_single_run_writes_every_file(single: tuple[Path, dict]) -> None:
     out, summary = single
-    for name in CASE_FILES:
+    for name in (*CASE_FILES, "animation.gif"):  # one case: with its animation
         assert (out / name).is_file(), name
     assert not list(out.glob(".*partial"))
     assert json.loads((out / "summary.json").read_text())["status"] == summary["status"]
@@ -105,6 +105,7 @@ def test_csv_rows_match_the_run(single: tuple[Path, dict]) -> None:
         assert len(series["time"]) == len(frames["time"]) * steps_per_frame + 1
     assert {"mirror.angle_a", "target.spot_x", "left.spot_u"} <= set(series)
     assert {"e_L_px", "e_w_mm", "speed_mm_s", "true_left_u", "spot_z"} <= set(frames)
+    assert list(frames)[:3] == ["time", "e_w_mm", "e_L_px"]   # for people: time first
 
 
 def test_metrics_are_the_statistics_of_frames_csv(single: tuple[Path, dict]) -> None:
@@ -162,6 +163,7 @@ def test_speed_sweep_in_one_process(tmp_path: Path, fmu_dir: Path,
         assert folder.name == f"controller.speed={row['controller.speed']}"
         for name in CASE_FILES:
             assert (folder / name).is_file(), (folder, name)
+        assert not (folder / "animation.gif").exists()   # not in a sweep unless asked
         saved = json.loads((folder / "summary.json").read_text())
         assert float(row["e_w_mm_rms_converged"]) == saved["metrics_converged"]["e_w_mm"]["rms"]
         assert row["status"] == saved["status"] == case["status"]

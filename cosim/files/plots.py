@@ -35,6 +35,7 @@ if TYPE_CHECKING:
 __all__ = [
     "axis_label",
     "closed_loop_plots",
+    "errors_figure",
     "errors_plot",
     "heatmap_norm",
     "heatmap_pair_plots",
@@ -69,11 +70,18 @@ INSET_BAND = 0.42             # share of an image panel's width kept for the err
 # ---- figures ----
 
 def new_figure(width: float, height: float, **options: Any) -> Figure:
-    """A matplotlib Figure (inches) with constrained layout, outside pyplot."""
+    """A matplotlib Figure (inches) outside pyplot, with constrained layout unless ``layout``
+    says otherwise (``None``: the caller places the axes; the figures of every run do, since
+    the layout engine would cost about as much as drawing them)."""
     from matplotlib.figure import Figure
 
     return Figure(figsize=(width, height), layout=options.pop("layout", "constrained"),
                   **options)
+
+
+def _colorbar(fig: Figure, colors: tuple[Any, Any], box: Sequence[float]) -> None:
+    """A time colour bar in ``box`` (figure fraction: left, bottom, width, height)."""
+    fig.colorbar(_mappable(*colors), cax=fig.add_axes(box, label="<colorbar>"), label="time (s)")
 
 
 def save_figure(figure: Figure, path: Path) -> None:
@@ -275,8 +283,9 @@ def image_references(result: RunResult) -> dict[str, np.ndarray]:
     projected by the true cameras (the first and last frame's only, without the scene)."""
     track = _track(result)
     if result.scene is None or not track.size:
-        return {side: np.stack([result.references[k][side] for k in ("first", "last")
-                                if k in result.references]) for side in SIDES}
+        found = [result.references[k] for k in ("first", "last") if k in result.references]
+        return {side: np.stack([r[side] for r in found]) if found else np.empty((0, 0, 2))
+                for side in SIDES}
     from cosim.run.metrics import project
 
     count = track.shape[1]
@@ -305,6 +314,8 @@ def _draw_references(ax: Axes, references: np.ndarray, times: np.ndarray,
     the colour mapping (None for a static reference)."""
     from matplotlib.collections import LineCollection
 
+    if not references.size:
+        return None
     if len(references) == 1 or np.max(np.ptp(references, axis=0)) < 1e-9:
         ax.plot(*references[0].T, "k.-", lw=0.8, ms=3, label="reference (markers)")
         return None
@@ -326,6 +337,8 @@ def _view(references: np.ndarray, spot: np.ndarray, margin: float = 0.08,
     """(u, v) limits around the references and the spot's path, with a margin."""
     points = np.concatenate([references.reshape(-1, 2), spot.reshape(-1, 2)])
     points = points[np.all(np.isfinite(points), axis=1)]
+    if not len(points):  # nothing recorded: the default image
+        points = np.array([[0.0, 0.0], [640.0, 480.0]])
     low, high = points.min(axis=0), points.max(axis=0)
     pad = np.maximum((high - low).max() * margin, minimum / 2)
     return (low[0] - pad, high[0] + pad), (low[1] - pad, high[1] + pad)
@@ -336,8 +349,9 @@ def paths_figure(result: RunResult, title: str = "", settle_time: float | None =
     reference (every frame's, for a deforming target), the performed path (the true spot's
     projections), and beside them an inset that zooms on the frame with the largest error
     after convergence, the error drawn to scale."""
-    fig = new_figure(10, 10.5)
-    axes = fig.subplots(2, 1)
+    fig = new_figure(10, 10.5, layout=None)
+    axes = fig.subplots(2, 1, gridspec_kw={"left": 0.08, "right": 0.88, "top": 0.93,
+                                           "bottom": 0.1, "hspace": 0.4})
     frames, references = result.frames, image_references(result)
     times = _track_times(result, references["left"])
     colors = None
@@ -355,9 +369,9 @@ def paths_figure(result: RunResult, title: str = "", settle_time: float | None =
                title=f"{side.capitalize()} image ({width:g} x {height:g} px), around the path")
         if len(spot):
             _error_inset(ax, side, result, references[side], spot, settle_time)
-        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncols=3)
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncols=4)
     if colors is not None:
-        fig.colorbar(_mappable(*colors), ax=axes.tolist(), label="time (s)", shrink=0.6)
+        _colorbar(fig, colors, (0.91, 0.25, 0.018, 0.5))
     fig.suptitle(title)
     return fig
 
@@ -396,6 +410,8 @@ def _error_inset(ax: Axes, side: str, result: RunResult, references: np.ndarray,
     """An inset zoomed on the frame with the largest image error after convergence: the
     reference curve there (the spline through the markers that the error is measured to), the
     true spot and the error from it to the curve, to scale, in px relative to the spot."""
+    from matplotlib.ticker import MaxNLocator
+
     from controllers.path import PathCurve
 
     frames = result.frames
@@ -419,6 +435,8 @@ def _error_inset(ax: Axes, side: str, result: RunResult, references: np.ndarray,
     inset.set_xlabel("Δu (px)", fontsize=7, labelpad=1)
     inset.set_ylabel("Δv (px)", fontsize=7, labelpad=1)
     inset.tick_params(labelsize=6, pad=1)
+    for axis in (inset.xaxis, inset.yaxis):
+        axis.set_major_locator(MaxNLocator(5))
     inset.set_title(f"zoom at t = {frames['time'][k]:.2f} s: e_{key} = {error:.3g} px",
                     fontsize=7, pad=2)
     inset.grid(alpha=0.3)
@@ -443,11 +461,12 @@ def _mark_settle(ax: Axes, settle_time: float | None) -> None:
         ax.axvline(settle_time, color="k", ls=":", lw=1, label=f"settle time {settle_time:g} s")
 
 
-def errors_plot(frames: Mapping[str, np.ndarray], path: Path, settle_time: float | None = None,
-                title: str = "") -> None:
+def errors_figure(frames: Mapping[str, np.ndarray], settle_time: float | None = None,
+                  title: str = "") -> Figure:
     """e_L and e_R (px) and e_w (mm) at each frame over time, with the settle time marked."""
-    fig = new_figure(9, 6)
-    top, bottom = fig.subplots(2, 1, sharex=True)
+    fig = new_figure(9, 6, layout=None)
+    top, bottom = fig.subplots(2, 1, sharex=True, gridspec_kw={
+        "left": 0.09, "right": 0.98, "top": 0.94, "bottom": 0.09, "hspace": 0.1})
     t = frames["time"]
     top.plot(t, frames["e_L_px"], lw=1, label="e_L (left image)")
     top.plot(t, frames["e_R_px"], lw=1, label="e_R (right image)")
@@ -459,7 +478,13 @@ def errors_plot(frames: Mapping[str, np.ndarray], path: Path, settle_time: float
         ax.set_ylim(bottom=0)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8, loc="upper right")
-    save_figure(fig, path)
+    return fig
+
+
+def errors_plot(frames: Mapping[str, np.ndarray], path: Path, settle_time: float | None = None,
+                title: str = "") -> None:
+    """Write ``errors_figure`` as PNG."""
+    save_figure(errors_figure(frames, settle_time, title), path)
 
 
 def speed_figure(frames: Mapping[str, np.ndarray], speed_mm_s: float | None = None,
@@ -468,8 +493,8 @@ def speed_figure(frames: Mapping[str, np.ndarray], speed_mm_s: float | None = No
     """The spot's speed (mm/s) over time and v0 as a line. On a deforming target, the speed
     relative to the surface (``surface_speed_mm_s``) beside the speed in the world, which
     includes the surface's own motion."""
-    fig = new_figure(9, 4)
-    ax = fig.subplots()
+    fig = new_figure(9, 4, layout=None)
+    ax = fig.subplots(gridspec_kw={"left": 0.08, "right": 0.98, "top": 0.91, "bottom": 0.12})
     t = frames["time"]
     if deforming and "surface_speed_mm_s" in frames:
         ax.plot(t, frames["surface_speed_mm_s"], lw=1.2, label="relative to the surface")
@@ -499,7 +524,10 @@ def speed_plot(frames: Mapping[str, np.ndarray], path: Path, speed_mm_s: float |
 def _equal_box(ax: Axes, points: np.ndarray, floor: float = 0.15) -> None:
     """Limits and box of a 3D axes so that one mm is as long on every axis; an axis thinner
     than ``floor`` times the widest is widened to that (a flat path keeps some depth)."""
-    low, high = np.nanmin(points, axis=0), np.nanmax(points, axis=0)
+    points = points[np.all(np.isfinite(points), axis=1)]
+    if not len(points):
+        return
+    low, high = points.min(axis=0), points.max(axis=0)
     span = np.maximum(high - low, floor * max(float(np.max(high - low)), 1e-9))
     centre = (low + high) / 2
     ax.set_xlim(centre[0] - span[0] / 2, centre[0] + span[0] / 2)
@@ -514,8 +542,9 @@ def path3d_figure(result: RunResult, title: str = "") -> Figure:
     every frame, coloured by time."""
     from matplotlib.ticker import MaxNLocator
 
-    fig = new_figure(15.5, 5.6)
-    grid = fig.add_gridspec(1, 4, width_ratios=(1.15, 0.1, 1, 1))  # room for the z label
+    fig = new_figure(15.5, 5.6, layout=None)
+    grid = fig.add_gridspec(1, 4, width_ratios=(1.15, 0.12, 1, 1), left=0.01, right=0.9,
+                            bottom=0.16, top=0.88, wspace=0.2)  # room for the z label
     view = fig.add_subplot(grid[0], projection="3d")
     spot = np.column_stack([result.frames[f"spot_{a}"] for a in "xyz"]) * 1e3
     track = _track(result) * 1e3
@@ -539,9 +568,9 @@ def path3d_figure(result: RunResult, title: str = "") -> Figure:
     fig.axes[1].set_title("From above, x-y")
     fig.axes[2].set_title("From the side, x-z")
     fig.legend(handles=fig.axes[1].get_legend_handles_labels()[0], fontsize=8,
-               loc="outside lower center", ncols=6)
+               loc="lower center", ncols=6)
     if colors is not None:
-        fig.colorbar(_mappable(*colors), ax=fig.axes, label="time (s)", shrink=0.7)
+        _colorbar(fig, colors, (0.93, 0.25, 0.01, 0.55))
     fig.suptitle(title)
     return fig
 
@@ -551,6 +580,8 @@ def _draw_references_3d(ax: Axes, track: np.ndarray, times: np.ndarray,
     """``_draw_references`` in a 3D axes."""
     from mpl_toolkits.mplot3d.art3d import Line3DCollection
 
+    if not track.size:
+        return None
     if len(track) == 1 or np.max(np.ptp(track, axis=0)) < 1e-6:
         ax.plot(*track[0].T, "k.-", lw=0.8, ms=3, label="reference (markers)")
         return None
@@ -643,11 +674,10 @@ def sweep_heatmap_figure(summary: Mapping[str, Any], norm: Normalize | None = No
     handles = _heatmap_legend(ax, grid, ok, failed)
     ax.set_xticks(range(len(cols)), [_label(v) for v in cols])
     ax.set_yticks(range(len(rows)), [_label(v) for v in rows])
-    ax.set(xlabel=axis_label(col_key, cols), ylabel=axis_label(row_key, rows),
-           title=f"{summary['scenario']['name']}: RMS e_w after convergence (mm)")
-    ax.xaxis.set_label_position("top")
+    ax.set(xlabel=axis_label(col_key, cols), ylabel=axis_label(row_key, rows))
+    ax.xaxis.set_label_position("top")  # the columns' key above them, as in a table
     ax.xaxis.tick_top()
-    ax.title.set_fontsize(10)
+    fig.suptitle(f"{summary['scenario']['name']}: RMS e_w after convergence (mm)", fontsize=10)
     fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), fontsize=8)
     return fig
 
@@ -775,6 +805,7 @@ def parameters_figure(summary: Mapping[str, Any]) -> Figure:
             ax.set_xlabel(axis_label(key, labels or ()))
             if labels is not None:
                 ax.set_xticks(x, labels)
+                ax.set_xlim(-0.5, len(labels) - 0.5)
             if limits.get(key) is not None:
                 ax.axvline(limits[key], color="k", ls=":", lw=1, label="envelope limit")
             ax.grid(alpha=0.3)

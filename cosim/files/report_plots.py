@@ -1,5 +1,6 @@
 """The report's figures: the paper's Fig. 10 (speed profiles of every v0 in one plot) and
-Table I as heat maps on one colour scale, in the paper's orientation."""
+Table I as heat maps on one colour scale, in the paper's orientation. matplotlib is imported
+inside the functions only."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.files.plots import plt, save_figure
+from cosim.files.plots import new_figure, save_figure
 
 __all__ = ["speed_overlay_plot", "table1_heatmaps"]
 
@@ -18,37 +19,47 @@ LABEL = {"paper": "paper's law", "learned-jacobian": "learned Jacobian"}
 
 
 def _frames(path: Path) -> dict[str, np.ndarray]:
+    """``time`` (s) and the spot's speed on the surface (mm/s) from a ``frames.csv``: relative
+    to the surface where the file has it (on a static target it is ``speed_mm_s``)."""
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
-    return {k: np.array([float(r[k]) for r in rows]) for k in ("time", "speed_mm_s")}
+    speed = "surface_speed_mm_s" if rows and "surface_speed_mm_s" in rows[0] else "speed_mm_s"
+    return {"time": np.array([float(r["time"]) for r in rows]),
+            "speed": np.array([float(r[speed]) for r in rows])}
 
 
 def speed_overlay_plot(summaries: Mapping[tuple[str, str], dict], root: Path,
                        path: Path) -> None:
     """One panel per (family, controller): the spot's speed on the surface over time for
-    every v0 of the sweep (mm/s), with each v0 dashed."""
+    every v0 of the sweep (mm/s, solid), with each v0 dashed in the same colour; one legend
+    for all panels."""
+    from matplotlib.lines import Line2D
+
     keys = sorted(summaries)
-    fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys), 3.8), squeeze=False,
-                             sharey=True)
-    for ax, key in zip(axes[0], keys, strict=True):
+    fig = new_figure(4.2 * len(keys), 4.4)
+    axes = fig.subplots(1, len(keys), squeeze=False, sharey=True)[0]
+    speeds: dict[float, str] = {}
+    for ax, key in zip(axes, keys, strict=True):
         family, controller = key
         for k, case in enumerate(summaries[key]["cases"]):
             v0 = case["values"]["controller.speed"] * 1e3
             frames = root / family / "table2" / controller / case["folder"] / "frames.csv"
             if not frames.is_file():
                 continue
-            data = _frames(frames)
-            color = f"C{k % 10}"
-            ax.plot(data["time"], data["speed_mm_s"], color=color, lw=1.2,
-                    label=f"v0 = {v0:g} mm/s")
+            data, color = _frames(frames), f"C{k % 10}"
+            ax.plot(data["time"], data["speed"], color=color, lw=1.2)
             ax.axhline(v0, color=color, ls="--", lw=0.7)
+            speeds.setdefault(v0, color)
         ax.set(title=f"{family}: {LABEL.get(controller, controller)}", xlabel="time (s)")
         ax.title.set_fontsize(10)
         ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel("spot speed on the surface (mm/s)")
-    axes[0][-1].legend(fontsize=7, loc="lower right")
-    fig.suptitle("Speed profiles (paper Fig. 10): solid measured, dashed v0", fontsize=11)
-    fig.tight_layout()
+    axes[0].set_ylabel("spot speed on the surface (mm/s)")
+    handles = [Line2D([], [], color=c, lw=1.2, label=f"v0 = {v:g} mm/s")
+               for v, c in sorted(speeds.items())]
+    handles += [Line2D([], [], color="k", lw=1.2, label="measured (solid)"),
+                Line2D([], [], color="k", lw=0.7, ls="--", label="v0 commanded (dashed)")]
+    fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), fontsize=8)
+    fig.suptitle("Speed profiles (paper Fig. 10)", fontsize=11)
     save_figure(fig, path)
 
 
@@ -64,39 +75,55 @@ def _grid(cases: list[dict], alphas: list[float]) -> tuple[np.ndarray, np.ndarra
     return values, ok
 
 
+def _paper_grid(paper: list[dict], alphas: list[float]) -> np.ndarray:
+    values = np.full((len(alphas), len(alphas)), np.nan)
+    for r in paper:
+        i, j = alphas.index(float(r["alpha1"])), alphas.index(float(r["alpha2"]))
+        values[i, j] = float(r["rms_mm"]) if r["rms_mm"] else np.nan
+    return values
+
+
 def table1_heatmaps(summaries: Mapping[str, dict], paper: list[dict], path: Path) -> None:
     """The paper's Table I beside ours for each family, one logarithmic colour scale for all;
     alpha1 down the rows (0.1 at the top) and alpha2 across, as the paper prints it; X marks a
-    run that did not complete (the paper's failed tests)."""
+    run that did not complete (the paper's failed tests), explained in the legend."""
+    from matplotlib import colormaps
     from matplotlib.colors import LogNorm
+    from matplotlib.lines import Line2D
 
     alphas = sorted({float(r["alpha1"]) for r in paper})
-    paper_values = np.full((len(alphas), len(alphas)), np.nan)
-    for r in paper:
-        i, j = alphas.index(float(r["alpha1"])), alphas.index(float(r["alpha2"]))
-        paper_values[i, j] = float(r["rms_mm"]) if r["rms_mm"] else np.nan
+    paper_values = _paper_grid(paper, alphas)
     panels = [("paper (Table I)", paper_values, ~np.isnan(paper_values))]
     for family, summary in summaries.items():
         panels.append((f"ours, {family}", *_grid(summary["cases"], alphas)))
     finite = np.concatenate([v[ok & np.isfinite(v)] for _, v, ok in panels])
     norm = LogNorm(vmin=max(float(finite.min()), 1e-4), vmax=float(finite.max()))
-    fig, axes = plt.subplots(1, len(panels), figsize=(4.3 * len(panels), 4.2), squeeze=False)
-    for ax, (title, values, ok) in zip(axes[0], panels, strict=True):
-        image = ax.imshow(np.where(ok, values, np.nan), cmap="viridis_r", norm=norm)
-        for (i, j), value in np.ndenumerate(values):
-            if not ok[i, j]:
-                ax.text(j, i, "X", ha="center", va="center", color="C3", fontweight="bold")
-            else:
-                ax.text(j, i, f"{value:.3f}", ha="center", va="center", fontsize=6.5,
-                        color="k" if norm(value) < 0.5 else "w")
+    cmap = colormaps["viridis_r"].with_extremes(bad="0.85")
+    fig = new_figure(4.3 * len(panels) + 1.2, 4.8)
+    axes = fig.subplots(1, len(panels), squeeze=False, sharey=True)[0]
+    for ax, (title, values, ok) in zip(axes, panels, strict=True):
+        image = ax.imshow(np.where(ok, values, np.nan), cmap=cmap, norm=norm)
+        _cells(ax, values, ok, norm)
         ticks = [f"{a:g}" for a in alphas]
         ax.set_xticks(range(len(alphas)), ticks)
         ax.set_yticks(range(len(alphas)), ticks)
         ax.set(title=title, xlabel="alpha2 (1/mm)")
-        if ax is axes[0][0]:
-            ax.set_ylabel("alpha1 (1/mm^2)")
         ax.title.set_fontsize(10)
-    fig.colorbar(image, ax=axes[0].tolist(), label="RMS e_w after convergence (mm)",
-                 shrink=0.85)
-    fig.suptitle("Table I: the paper's law's gains (X: the run did not complete)", fontsize=11)
+    axes[0].set_ylabel("alpha1 (1/mm^2)")
+    fig.colorbar(image, ax=axes.tolist(), label="RMS e_w after convergence (mm)", shrink=0.85)
+    fig.legend(handles=[Line2D([], [], ls="none", marker="X", color="C3", ms=9,
+                               label="X: the run did not complete (the paper: test failed)")],
+               loc="outside lower center", fontsize=8)
+    fig.suptitle("Table I: the paper's law's gains, RMS e_w after convergence (mm)",
+                 fontsize=11)
     save_figure(fig, path)
+
+
+def _cells(ax: object, values: np.ndarray, ok: np.ndarray, norm: object) -> None:
+    """Each cell's value, or X where the run did not complete."""
+    for (i, j), value in np.ndenumerate(values):
+        if not ok[i, j]:
+            ax.text(j, i, "X", ha="center", va="center", color="C3", fontweight="bold")
+        elif math.isfinite(value):
+            ax.text(j, i, f"{value:.3f}", ha="center", va="center", fontsize=6.5,
+                    color="k" if norm(value) < 0.5 else "w")
