@@ -154,7 +154,7 @@ def _add_run(commands: argparse._SubParsersAction) -> None:
                      help="where to build the FMUs (default: build/fmu)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.add_argument("--animation", action=argparse.BooleanOptionalAction, default=None,
-                     help="write animation.gif (.mp4 with ffmpeg), the run in both images "
+                     help="write animation.gif, the run in both images (about a second) "
                           "(default: for one case, not for a sweep's cases)")
     run.add_argument("--mirror", choices=("fmu", "emulator", "hardware"), default=None,
                      help="the mirror in the loop: the FMU (default), the virtual E-727, or a "

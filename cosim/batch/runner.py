@@ -14,7 +14,7 @@ Per case folder:
 ``summary.json``    ``scenario``, ``seed``, ``status``, ``events``, ``metrics``,
                     ``metrics_converged``, ``environment`` (written last)
 ``*.png``           ``paths``, ``errors``, ``speed``, ``path3d``
-``animation.gif``   the run in both images (``.mp4`` with ffmpeg); one case only, unless asked
+``animation.gif``   the run in both images (paper Figs. 7, 11); one case only, unless asked
 
 Every file is written complete or not at all, and only after its case has finished. This module
 imports matplotlib only when it writes plots.
@@ -81,8 +81,8 @@ def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Path | None = None,
     progress : bool
         Show a progress bar on stderr: simulated time for one case, cases for a sweep.
     animation : bool, optional
-        Also write each case's ``animation.gif`` (or ``.mp4``; a few seconds each); default
-        for one case yes, for a sweep no.
+        Also write each case's ``animation.gif`` (about a second each); default for one case
+        yes, for a sweep no.
 
     Returns
     -------
