@@ -174,3 +174,87 @@ def test_any_registered_controller_runs_through_the_protocol(fmu_paths, monkeypa
     assert result.status == "timeout" and result.coverage < 0.05
     assert built[0].calls[0] == "start" and built[0].calls.count("start") == 1
     assert len(result.frames["time"]) == 10        # one step per frame of the 0.4 s
+
+
+def test_the_beam_is_aimed_exactly_or_the_point_is_refused(fmu_paths: dict) -> None:
+    from cosim.run.scene import _MirrorProbe
+
+    probe = _MirrorProbe(fmu_paths["MirrorS334"], load_scenario("paper-static-helix")["mirror"])
+    for tilts in ([0.0, 0.0], [0.012, -0.02], [-0.025, 0.018]):
+        origin, direction = probe.beam(np.array(tilts))
+        np.testing.assert_allclose(probe.aim(origin + 0.25 * direction), tilts, rtol=0,
+                                   atol=1e-14)
+    with pytest.raises(ValueError, match="out of the mirror's reach"):
+        probe.aim(origin + np.array([1.0, 0.0, 0.0]))
+
+
+class _DiscardingMirror:
+    """The mirror FMU, which discards its steps from ``after`` s on (as a user's FMU may)."""
+
+    def __init__(self, block, after: float):
+        self.block, self.after = block, after
+        self.instance_name = block.instance_name
+
+    def __getattr__(self, name: str):
+        return getattr(self.block, name)
+
+    def do_step(self, t: float, h: float) -> None:
+        from fmu.loading import FmuDiscard
+
+        if t >= self.after:
+            raise FmuDiscard("mirror", "fmi2DoStep", "discard", [])
+        self.block.do_step(t, h)
+
+
+def test_a_discarded_step_ends_the_run_with_what_it_recorded(fmu_paths: dict) -> None:
+    from cosim.run.plant import open_plant
+    from cosim.run.scene import build_scene
+
+    scenario = load_scenario("paper-static-helix")
+    blocks = open_plant(fmu_paths, build_scene(scenario, fmu_paths).parameters)
+    blocks[0] = _DiscardingMirror(blocks[0], after=0.5)
+    result = run_closed_loop(scenario, fmu_paths, blocks=blocks)
+    assert result.status == "discarded"
+    assert "fmi2DoStep returned discard" in result.reason and "t = 0.500 s" in result.reason
+    assert result.series["time"][-1] == pytest.approx(0.5)
+    assert 0.0 < result.coverage < 0.5 and np.isfinite(result.frames["e_w_mm"]).all()
+
+
+class _RunawayMirror(_DiscardingMirror):
+    """The mirror FMU, whose commands are replaced by a drift from ``after`` s on."""
+
+    def writer(self, names):
+        write = self.block.writer(names)
+
+        def drifting(values):
+            values = list(values)
+            if self.block.time >= self.after and names[0] == "target_a":
+                values[0] = 0.01 + 2.0 * (self.block.time - self.after) * 0.01
+            write(values)
+
+        return drifting
+
+    def do_step(self, t: float, h: float) -> None:
+        self.block.do_step(t, h)
+
+
+def test_a_run_that_leaves_the_path_is_lost_at_the_first_frame_beyond_5_mm(
+        fmu_paths: dict) -> None:
+    from cosim.run.metrics import GroundTruth
+    from cosim.run.plant import open_plant
+    from cosim.run.scene import build_scene
+
+    scenario = load_scenario("paper-static-helix")
+    scene = build_scene(scenario, fmu_paths)
+    blocks = open_plant(fmu_paths, scene.parameters)
+    blocks[0] = _RunawayMirror(blocks[0], after=1.0)
+    result = run_closed_loop(scenario, fmu_paths, blocks=blocks)
+    e_w = result.frames["e_w_mm"]
+    assert result.status == "lost" and "lost the path" in result.reason
+    assert e_w[-1] > 5.0 and (e_w[:-1] <= 5.0).all()
+    # e_w against the per-frame global search of the ground truth
+    truth = GroundTruth({s: scene.parameters[s] for s in ("left", "right")})
+    markers = result.references["first"]["world"]
+    for k in (0, len(e_w) // 2, len(e_w) - 1):
+        spot = np.array([result.frames[f"spot_{a}"][k] for a in "xyz"])
+        assert e_w[k] == pytest.approx(truth.track(spot, markers, None)["e_w_mm"], abs=1e-9)

@@ -7,6 +7,7 @@ with the same variable names (``blocks`` argument), e.g. the hardware mirror.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +29,7 @@ from cosim.run.metrics import (
 from cosim.run.plant import marker_count_of, open_plant, plant_connections
 from cosim.run.scenario import Scenario
 from cosim.run.scene import Scene, build_scene
+from fmu.loading import FmuDiscard
 from hardware_bridge.errors import BridgeError
 
 __all__ = ["RunResult", "run_closed_loop"]
@@ -49,7 +51,8 @@ class RunResult:
     followed at least 99 % of it in order (``coverage``); otherwise ``incomplete`` (it reached
     the end but skipped part of the path), ``lost`` (e_w exceeded 5 mm) or ``timeout`` (the
     duration ended first); a hardware-in-the-loop run can also end early as ``interrupted``
-    (Ctrl-C), ``link_lost``, ``device_error`` or ``watchdog``. ``reason`` says what happened
+    (Ctrl-C), ``link_lost``, ``device_error`` or ``watchdog``, and any run as ``discarded``
+    (a plant block could not complete a step: fmi2Discard). ``reason`` says what happened
     in one line.
     """
 
@@ -150,8 +153,9 @@ def _run(scenario: Scenario, scene: Scene, master: CoSimulation,
     steps_per_frame = round(scene.frame_period / settings["step_size"])
     delay_steps = round(settings["loop_delay"] / settings["step_size"])
     outcome, message = "timeout", ""
+    total, k = round(settings["duration"] / settings["step_size"]), 0
     try:  # Ctrl-C or a bridge error (HIL) ends the run with what it recorded
-        for k in range(round(settings["duration"] / settings["step_size"])):
+        while k < total:
             if k % steps_per_frame == 0:
                 outcome = loop.frame(master.time, k + delay_steps)
                 if outcome != "running":
@@ -159,10 +163,13 @@ def _run(scenario: Scenario, scene: Scene, master: CoSimulation,
                 if progress:
                     progress(master.time)
             loop.apply_commands(k)
-            master.step()
+            # the plant's steps up to the next frame or delayed command, in one go
+            upto = min((k // steps_per_frame + 1) * steps_per_frame, loop.next_command(), total)
+            master.advance(upto - k)
+            k = upto
         else:
             outcome = "timeout"
-    except (KeyboardInterrupt, BridgeError) as error:
+    except (KeyboardInterrupt, BridgeError, FmuDiscard) as error:
         outcome, message = _ended_early(blocks["mirror"], error, master.time)
     result = _result(outcome, recorder.table(), loop, scene, scenario, message)
     timing = getattr(blocks["mirror"], "timing", None)
@@ -178,6 +185,8 @@ def _ended_early(mirror: Block, error: BaseException, time: float) -> tuple[str,
     the FMU, has nothing to stop)."""
     if isinstance(error, BridgeError):
         return error.status, str(error)
+    if isinstance(error, FmuDiscard):  # FMI 2.0: a discarded step must not be continued
+        return "discarded", f"{error} at t = {time:.3f} s; the run stops there"
     stop = getattr(mirror, "safe_stop", None)
     report = stop("Ctrl-C") if stop is not None else None
     return "interrupted", (f"Ctrl-C at t = {time:.3f} s"
@@ -215,7 +224,8 @@ class _FrameLoop:
             self.references["first"] = _reference(markers, self.scene)
             self.window = _tracking_window(markers, self.scene)
         self.last_markers = markers
-        record = {"time": time, **self.truth.track(spot, markers, self.hint, self.window),
+        followed, lost = self.truth.follow(spot, markers, self.hint, self.window, LOST_ERROR_MM)
+        record = {"time": time, **followed,
                   **command.diagnostics, "spot_x": float(spot[0]), "spot_y": float(spot[1]),
                   "spot_z": float(spot[2])}
         if command.finished:  # at the end: not path following, but where the path ended
@@ -224,10 +234,14 @@ class _FrameLoop:
         self.frames.append(record)
         self.markers.append(markers)
         self.hint = record["path_sigma"]
-        if record["e_w_mm"] > LOST_ERROR_MM:
+        if lost:
             return "lost"
         self.pending.append((apply_at, [*command.target, *command.velocity]))
         return "running"
+
+    def next_command(self) -> float:
+        """The master step at which the next pending command is due (inf if none)."""
+        return self.pending[0][0] if self.pending else math.inf
 
     def apply_commands(self, step: int) -> None:
         """Send the commands whose loop delay has passed, in order."""
@@ -259,6 +273,7 @@ def _result(outcome: str, series: dict, loop: _FrameLoop, scene: Scene,
     if loop.frames:  # the image errors of all frames at once, after the run
         spots = np.column_stack([table[f"spot_{a}"] for a in "xyz"])
         table.update(loop.truth.image_errors(spots, loop.markers))
+        table["e_w_mm"] = loop.truth.path_errors(spots, loop.markers)
     track = np.stack(loop.markers) if loop.markers else np.empty((0, scene.marker_count, 3))
     table["surface_speed_mm_s"] = surface_speed(series, table, track, scene.frame_period)
     whole, converged = summarize(table, table["time"], settings["settle_time"])
