@@ -285,6 +285,30 @@ def test_sweep_plot_joins_numbers_but_not_categories() -> None:
     assert line(names.axes[0], "not completed").get_xdata()[0] == 0
 
 
+def test_a_sweep_of_v0_gets_the_fig_10_overlay_with_its_legend(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    summary = _line_summary("controller.speed", [0.015, 0.025])
+    for n, case in enumerate(summary["cases"]):
+        case |= {"folder": f"case{n}", "values": {"controller.speed": [0.015, 0.025][n]}}
+        frames = {"time": np.arange(4.0), "speed_mm_s": np.full(4, 99.0),
+                  "surface_speed_mm_s": np.full(4, 15.0 + 10 * n)}
+        write_frames(tmp_path / f"case{n}" / "frames.csv", frames)
+    figures = []
+    save = plots.save_figure
+    monkeypatch.setattr(plots, "save_figure", lambda f, p: (figures.append(f), save(f, p)))
+    written = plots.sweep_plots(summary, tmp_path)
+    assert [p.name for p in written] == ["sweep.png", "overlay.png"]
+    overlay = figures[1]
+    assert_units(overlay)
+    legend = [t.get_text() for t in overlay.legends[0].get_texts()]
+    assert legend == ["v0 = 15 mm/s", "v0 = 25 mm/s", "measured (solid)",
+                      "v0 commanded (dashed)"]
+    solid = [x for x in overlay.axes[0].get_lines() if x.get_linestyle() == "-"]
+    assert [list(x.get_ydata()) for x in solid] == [[15.0] * 4, [25.0] * 4]  # on the surface
+    other = _line_summary("controller.alpha1", [0.1, 0.2])
+    assert [p.name for p in plots.sweep_plots(other, tmp_path)] == ["sweep.png"]
+
+
 def test_parameters_plot_has_no_twin_axes() -> None:
     bins = [{"low": a, "high": a + 4.0, "cases": 10, "success_rate": r,
              "rms_e_w_mm_median": 0.031 + 1e-4 * n}

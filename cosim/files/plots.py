@@ -35,6 +35,7 @@ if TYPE_CHECKING:
 __all__ = [
     "axis_label",
     "closed_loop_plots",
+    "draw_speed_profiles",
     "errors_figure",
     "errors_plot",
     "heatmap_norm",
@@ -49,10 +50,13 @@ __all__ = [
     "paths_figure",
     "paths_plot",
     "plant_sweep_plot",
+    "read_speed_profile",
     "save_figure",
     "setting_unit",
     "speed_figure",
+    "speed_overlay_figure",
     "speed_plot",
+    "speed_profile_legend",
     "sweep_heatmap_figure",
     "sweep_heatmap_plot",
     "sweep_line_figure",
@@ -601,22 +605,81 @@ def path3d_plot(result: RunResult, path: Path, title: str = "") -> None:
     save_figure(path3d_figure(result, title), path)
 
 
-# ---- sweeps (the paper's Table I) ----
-
-def sweep_plots(summary: Mapping[str, Any], out_dir: Path) -> Path | None:
-    """``heatmap.png`` for two swept keys, ``sweep.png`` for one; returns the path written
-    (None for three or more keys). ``summary`` is ``run_scenario``'s sweep summary."""
-    keys = list(summary["sweep"])
+def sweep_plots(summary: Mapping[str, Any], out_dir: Path) -> list[Path]:
+    """``heatmap.png`` for two swept keys, ``sweep.png`` for one, and for a sweep of v0
+    (``controller.speed``) ``overlay.png``, the paper's Fig. 10; returns the paths written
+    (none for three or more keys). ``summary`` is ``run_scenario``'s sweep summary."""
+    keys, out_dir = list(summary["sweep"]), Path(out_dir)
     if len(keys) == 2:
-        path = Path(out_dir) / "heatmap.png"
-        sweep_heatmap_plot(summary, path)
-    elif len(keys) == 1:
-        path = Path(out_dir) / "sweep.png"
-        sweep_line_plot(summary, path)
-    else:
-        return None
-    return path
+        sweep_heatmap_plot(summary, out_dir / "heatmap.png")
+        return [out_dir / "heatmap.png"]
+    if len(keys) != 1:
+        return []
+    sweep_line_plot(summary, out_dir / "sweep.png")
+    written = [out_dir / "sweep.png"]
+    if keys == ["controller.speed"]:
+        save_figure(speed_overlay_figure(summary, out_dir), out_dir / "overlay.png")
+        written.append(out_dir / "overlay.png")
+    return written
 
+
+# ---- speed profiles (the paper's Fig. 10) ----
+
+def read_speed_profile(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """``time`` (s) and the spot's speed on the surface (mm/s) from a ``frames.csv``: relative
+    to the surface where the file has it (on a static target that is ``speed_mm_s``)."""
+    import csv
+
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    key = "surface_speed_mm_s" if rows and "surface_speed_mm_s" in rows[0] else "speed_mm_s"
+    return (np.array([float(r["time"]) for r in rows]),
+            np.array([float(r[key]) for r in rows]))
+
+
+def draw_speed_profiles(ax: Axes, profiles: Sequence[tuple[float, np.ndarray, np.ndarray]],
+                        colors: dict[float, str] | None = None) -> dict[float, str]:
+    """Each profile (v0 in mm/s, time in s, speed in mm/s) solid, its v0 dashed in the same
+    colour (``colors`` by v0, extended); returns the colours by v0."""
+    colors = {} if colors is None else colors
+    for v0, time, speed in profiles:
+        color = colors.setdefault(v0, f"C{len(colors) % 10}")
+        ax.plot(time, speed, color=color, lw=1.2)
+        ax.axhline(v0, color=color, ls="--", lw=0.7)
+    ax.set_xlabel("time (s)")
+    ax.grid(alpha=0.3)
+    return colors
+
+
+def speed_profile_legend(colors: Mapping[float, str]) -> list:
+    """Legend handles: one colour per v0, then what solid and dashed mean."""
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], color=c, lw=1.2, label=f"v0 = {v:g} mm/s")
+               for v, c in sorted(colors.items())]
+    return handles + [Line2D([], [], color="k", lw=1.2, label="measured (solid)"),
+                      Line2D([], [], color="k", lw=0.7, ls="--", label="v0 commanded (dashed)")]
+
+
+def speed_overlay_figure(summary: Mapping[str, Any], out_dir: Path) -> Figure:
+    """The paper's Fig. 10 for a sweep of ``controller.speed``: every case's speed on the
+    surface over time (mm/s), its v0 dashed, from the cases' ``frames.csv``."""
+    profiles = []
+    for case in summary["cases"]:
+        frames = Path(out_dir) / case["folder"] / "frames.csv"
+        if frames.is_file():
+            profiles.append((case["values"]["controller.speed"] * 1e3,
+                             *read_speed_profile(frames)))
+    fig = new_figure(9, 4.8)
+    ax = fig.subplots()
+    colors = draw_speed_profiles(ax, profiles)
+    ax.set_ylabel("spot speed on the surface (mm/s)")
+    fig.legend(handles=speed_profile_legend(colors), loc="outside right upper", fontsize=8)
+    fig.suptitle(f"{summary['scenario']['name']}: speed profiles (paper Fig. 10)", fontsize=10)
+    return fig
+
+
+# ---- sweeps (the paper's Table I) ----
 
 def _label(value: Any) -> str:
     return f"{value:g}" if isinstance(value, float) else str(value)

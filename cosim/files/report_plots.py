@@ -4,28 +4,23 @@ inside the functions only."""
 
 from __future__ import annotations
 
-import csv
 import math
 from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
 
-from cosim.files.plots import new_figure, save_figure
+from cosim.files.plots import (
+    draw_speed_profiles,
+    new_figure,
+    read_speed_profile,
+    save_figure,
+    speed_profile_legend,
+)
 
 __all__ = ["speed_overlay_plot", "table1_heatmaps"]
 
 LABEL = {"paper": "paper's law", "learned-jacobian": "learned Jacobian"}
-
-
-def _frames(path: Path) -> dict[str, np.ndarray]:
-    """``time`` (s) and the spot's speed on the surface (mm/s) from a ``frames.csv``: relative
-    to the surface where the file has it (on a static target it is ``speed_mm_s``)."""
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    speed = "surface_speed_mm_s" if rows and "surface_speed_mm_s" in rows[0] else "speed_mm_s"
-    return {"time": np.array([float(r["time"]) for r in rows]),
-            "speed": np.array([float(r[speed]) for r in rows])}
 
 
 def speed_overlay_plot(summaries: Mapping[tuple[str, str], dict], root: Path,
@@ -33,31 +28,21 @@ def speed_overlay_plot(summaries: Mapping[tuple[str, str], dict], root: Path,
     """One panel per (family, controller): the spot's speed on the surface over time for
     every v0 of the sweep (mm/s, solid), with each v0 dashed in the same colour; one legend
     for all panels."""
-    from matplotlib.lines import Line2D
-
     keys = sorted(summaries)
     fig = new_figure(4.2 * len(keys), 4.4)
     axes = fig.subplots(1, len(keys), squeeze=False, sharey=True)[0]
-    speeds: dict[float, str] = {}
+    colors: dict[float, str] = {}
     for ax, key in zip(axes, keys, strict=True):
         family, controller = key
-        for k, case in enumerate(summaries[key]["cases"]):
-            v0 = case["values"]["controller.speed"] * 1e3
-            frames = root / family / "table2" / controller / case["folder"] / "frames.csv"
-            if not frames.is_file():
-                continue
-            data, color = _frames(frames), f"C{k % 10}"
-            ax.plot(data["time"], data["speed"], color=color, lw=1.2)
-            ax.axhline(v0, color=color, ls="--", lw=0.7)
-            speeds.setdefault(v0, color)
-        ax.set(title=f"{family}: {LABEL.get(controller, controller)}", xlabel="time (s)")
-        ax.title.set_fontsize(10)
-        ax.grid(alpha=0.3)
+        folder = root / family / "table2" / controller
+        profiles = [(case["values"]["controller.speed"] * 1e3,
+                     *read_speed_profile(folder / case["folder"] / "frames.csv"))
+                    for case in summaries[key]["cases"]
+                    if (folder / case["folder"] / "frames.csv").is_file()]
+        draw_speed_profiles(ax, profiles, colors)
+        ax.set_title(f"{family}: {LABEL.get(controller, controller)}", fontsize=10)
     axes[0].set_ylabel("spot speed on the surface (mm/s)")
-    handles = [Line2D([], [], color=c, lw=1.2, label=f"v0 = {v:g} mm/s")
-               for v, c in sorted(speeds.items())]
-    handles += [Line2D([], [], color="k", lw=1.2, label="measured (solid)"),
-                Line2D([], [], color="k", lw=0.7, ls="--", label="v0 commanded (dashed)")]
+    handles = speed_profile_legend(colors)
     fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), fontsize=8)
     fig.suptitle("Speed profiles (paper Fig. 10)", fontsize=11)
     save_figure(fig, path)
