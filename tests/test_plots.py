@@ -179,11 +179,18 @@ def test_speed_on_a_deforming_target_is_relative_to_the_surface(
 
 
 def test_closed_loop_plots_tell_a_deforming_run_by_its_references(
-        tmp_path: Path, deforming_run: RunResult) -> None:
+        tmp_path: Path, static_run: RunResult, deforming_run: RunResult,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    figures = []
+    save = plots.save_figure
+    monkeypatch.setattr(plots, "save_figure", lambda f, p: (figures.append(f), save(f, p)))
     written = plots.closed_loop_plots(deforming_run, tmp_path)
     assert [p.name for p in written] == ["paths.png", "errors.png", "speed.png", "path3d.png"]
     assert all(p.stat().st_size > 10_000 for p in written)
     assert not (tmp_path / "animation.gif").exists()   # only when asked
+    assert line(figures[2].axes[0], "relative to the surface")
+    plots.closed_loop_plots(static_run, tmp_path)
+    assert [x.get_label() for x in figures[6].axes[0].get_lines()][0] == "achieved speed"
 
 
 def test_a_run_without_frames_still_gets_its_plots(tmp_path: Path,
