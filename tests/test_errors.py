@@ -13,7 +13,7 @@ import pytest
 
 import cosim.cli
 from controllers.vision.images import VisionError
-from cosim.batch.study import StudyError
+from cosim.batch.definition import StudyError
 from cosim.interop.export import ExportError
 from cosim.interop.ssp_import import SspError
 from cosim.run.scenario import ScenarioError

@@ -15,7 +15,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from cosim.files import plots
+from cosim.files import plots, study_plots
 from cosim.files.animation import animation_frames, write_animation
 from cosim.files.results import FRAME_COLUMNS, frame_columns, write_frames
 from cosim.run.closed_loop import RunResult
@@ -231,29 +231,31 @@ def test_animation_shows_the_expected_frames(tmp_path: Path, deforming_run: RunR
     assert len(animation_frames(0)) == 0
 
 
-# ---- sweeps and studies ----
+# ---- sweeps and studies (cosim.files.study_plots) ----
 
-def _grid_summary(name: str, values: dict[tuple[float, float], float | None],
-                  alphas: list[float]) -> dict:
-    cases = [{"status": "completed" if values[(a1, a2)] is not None else "lost",
-              "metrics_converged": {"e_w_mm": {"rms": values[(a1, a2)]}}}
-             for a1 in alphas for a2 in alphas]
-    return {"scenario": {"name": name}, "cases": cases,
-            "sweep": {"controller.alpha1": alphas, "controller.alpha2": alphas}}
+ALPHAS = [0.1, 0.2, 0.3]
+GAIN_GRID = {"controller.alpha1": ALPHAS, "controller.alpha2": ALPHAS}
+
+
+def _heat_values(values: dict[tuple[float, float], float | None]) -> tuple[list, list]:
+    """(RMS e_w, completed) per point of GAIN_GRID in grid order (alpha1 outermost)."""
+    points = [values[(a1, a2)] for a1 in ALPHAS for a2 in ALPHAS]
+    return points, [v is not None for v in points]
 
 
 def test_heatmaps_share_one_colour_scale_in_the_papers_orientation(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    alphas = [0.1, 0.2, 0.3]
-    ours = _grid_summary("ours", {(a, b): 0.01 + a * b for a in alphas for b in alphas}
-                         | {(0.3, 0.1): None}, alphas)
-    paper = _grid_summary("paper", {(a, b): 1.0 + a for a in alphas for b in alphas}
-                          | {(0.1, 0.1): None}, alphas)
+    ours = _heat_values({(a, b): 0.01 + a * b for a in ALPHAS for b in ALPHAS}
+                        | {(0.3, 0.1): None})
+    paper = _heat_values({(a, b): 1.0 + a for a in ALPHAS for b in ALPHAS}
+                         | {(0.1, 0.1): None})
     figures = []
-    save = plots.save_figure
-    monkeypatch.setattr(plots, "save_figure", lambda f, p: (figures.append(f), save(f, p)))
-    written = plots.heatmap_pair_plots(ours, paper, tmp_path)
+    save = study_plots.save_figure
+    monkeypatch.setattr(study_plots, "save_figure",
+                        lambda f, p: (figures.append(f), save(f, p)))
+    written = study_plots.heatmap_pair_plots(GAIN_GRID, ours, paper, "ours", tmp_path)
     assert [p.name for p in written] == ["heatmap.png", "heatmap-paper.png"]
+    assert all(p.is_file() for p in written)
     norms = [f.axes[0].images[0].norm for f in figures]
     assert norms[0].vmin == norms[1].vmin == pytest.approx(0.01 + 0.1 * 0.1)
     assert norms[0].vmax == norms[1].vmax == pytest.approx(1.3)
@@ -271,49 +273,80 @@ def test_heatmaps_share_one_colour_scale_in_the_papers_orientation(
     assert "paper" in [t.get_text() for t in figures[1].legends[0].get_texts()][0]
 
 
-def _line_summary(key: str, values: list) -> dict:
-    cases = [{"status": "completed" if n else "lost", "metrics_converged": {
-        m: {"rms": 0.01 * (n + 1)} for m in ("e_w_mm", "e_L_mm", "e_R_mm")}}
-        for n in range(len(values))]
-    return {"scenario": {"name": "sweep"}, "sweep": {key: values}, "cases": cases}
+def _records(key: str, values: list) -> list[dict]:
+    """A one-key grid's records (``cases.jsonl``): the first case lost."""
+    return [{"index": n, "sampled": {key: v}, "folder": f"case{n}",
+             "status": "completed" if n else "lost", "metrics_converged": {
+                 m: {"rms": 0.01 * (n + 1)} for m in ("e_w_mm", "e_L_mm", "e_R_mm")}}
+            for n, v in enumerate(values)]
 
 
 def test_sweep_plot_joins_numbers_but_not_categories() -> None:
-    numbers = plots.sweep_line_figure(_line_summary("controller.speed", [0.015, 0.025]))
+    speeds = [0.015, 0.025]
+    numbers = study_plots.grid_line_figure("controller.speed", speeds,
+                                           _records("controller.speed", speeds), "sweep")
     assert_units(numbers)
     assert numbers.axes[0].get_xlabel() == "controller.speed (m/s)"
     assert line(numbers.axes[0], "RMS e_w").get_linestyle() == "-"
-    names = plots.sweep_line_figure(_line_summary("controller.name",
-                                                  ["paper", "learned-jacobian"]))
-    assert_units(names)
-    assert names.axes[0].get_xlabel() == "controller.name (category)"
+    names = ["paper", "learned-jacobian"]
+    categories = study_plots.grid_line_figure("controller.name", names,
+                                              _records("controller.name", names), "sweep")
+    assert_units(categories)
+    assert categories.axes[0].get_xlabel() == "controller.name (category)"
     for metric in ("RMS e_w", "RMS e_L", "RMS e_R"):
-        assert line(names.axes[0], metric).get_linestyle() == "None"
-    assert line(names.axes[0], "not completed").get_xdata()[0] == 0
+        assert line(categories.axes[0], metric).get_linestyle() == "None"
+    assert line(categories.axes[0], "not completed").get_xdata()[0] == 0
+    only_e_w = [{**r, "metrics_converged": {"e_w_mm": r["metrics_converged"]["e_w_mm"]}}
+                for r in _records("controller.speed", speeds)]    # a study's metrics
+    drawn = study_plots.grid_line_figure("controller.speed", speeds, only_e_w, "sweep")
+    assert [x.get_label() for x in drawn.axes[0].get_lines()] == ["RMS e_w (3D)",
+                                                                  "not completed"]
 
 
 def test_a_sweep_of_v0_gets_the_fig_10_overlay_with_its_legend(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    summary = _line_summary("controller.speed", [0.015, 0.025])
-    for n, case in enumerate(summary["cases"]):
-        case |= {"folder": f"case{n}", "values": {"controller.speed": [0.015, 0.025][n]}}
+    records = _records("controller.speed", [0.015, 0.025])
+    for n in range(2):
         frames = {"time": np.arange(4.0), "speed_mm_s": np.full(4, 99.0),
                   "surface_speed_mm_s": np.full(4, 15.0 + 10 * n)}
         write_frames(tmp_path / f"case{n}" / "frames.csv", frames)
     figures = []
-    save = plots.save_figure
-    monkeypatch.setattr(plots, "save_figure", lambda f, p: (figures.append(f), save(f, p)))
-    written = plots.sweep_plots(summary, tmp_path)
-    assert [p.name for p in written] == ["sweep.png", "overlay.png"]
-    overlay = figures[1]
+    save = study_plots.save_figure
+    monkeypatch.setattr(study_plots, "save_figure",
+                        lambda f, p: (figures.append(f), save(f, p)))
+    study_plots.speed_overlay_plot(records, tmp_path, "v0", tmp_path / "overlay.png")
+    assert (tmp_path / "overlay.png").is_file()
+    (overlay,) = figures
     assert_units(overlay)
     legend = [t.get_text() for t in overlay.legends[0].get_texts()]
     assert legend == ["v0 = 15 mm/s", "v0 = 25 mm/s", "measured (solid)",
                       "v0 commanded (dashed)"]
     solid = [x for x in overlay.axes[0].get_lines() if x.get_linestyle() == "-"]
     assert [list(x.get_ydata()) for x in solid] == [[15.0] * 4, [25.0] * 4]  # on the surface
-    other = _line_summary("controller.alpha1", [0.1, 0.2])
-    assert [p.name for p in plots.sweep_plots(other, tmp_path)] == ["sweep.png"]
+
+
+def test_the_study_draws_the_overlay_only_for_a_v0_grid_with_folders(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from cosim.batch import study as study_module
+    from cosim.batch.definition import Study
+    from cosim.files import study_plots as module
+    from cosim.run.scenario import load_scenario
+
+    drawn = []
+    for name in ("grid_line_plot", "speed_overlay_plot", "grid_heatmap_plot",
+                 "heatmap_pair_plots", "parameter_plot"):
+        monkeypatch.setattr(module, name, lambda *a, name=name: drawn.append(name))
+    base = load_scenario("paper-static-helix")
+    summary = {"by_parameter": {}, "table1": None}
+    for key, folders, expected in (
+            ("controller.speed", True, ["grid_line_plot", "speed_overlay_plot"]),
+            ("controller.speed", False, ["grid_line_plot"]),
+            ("controller.alpha1", True, ["grid_line_plot"])):
+        drawn.clear()
+        values = [0.015, 0.025] if key == "controller.speed" else [0.2, 0.4]
+        study = Study("s", base, grid={key: values}, case_folders=folders)
+        study_module._plots(study, summary, _records(key, values), tmp_path)
+        assert drawn == expected, (key, folders)
 
 
 def test_parameters_plot_has_no_twin_axes() -> None:
@@ -324,7 +357,7 @@ def test_parameters_plot_has_no_twin_axes() -> None:
         "calibration.rotation_error_deg": bins,
         "controller.name": [{"low": "paper", "high": "paper", "cases": 3, "success_rate": 1.0,
                              "rms_e_w_mm_median": None}]}}
-    figure = plots.parameters_figure(summary)
+    figure = study_plots.parameter_figure(summary)
     assert_units(figure)
     assert len(figure.axes) == 4                                   # 2 panels each, no twins
     rate, rms = figure.axes[:2]
@@ -357,8 +390,9 @@ def test_report_figures_have_legends_and_one_scale(tmp_path: Path,
         folder = tmp_path / "fam" / "table2" / "paper" / f"case{n}"
         write_frames(folder / "frames.csv", {"time": np.arange(3.0),
                                              "speed_mm_s": np.full(3, v0 * 1e3)})
-        cases.append({"values": {"controller.speed": v0}, "folder": folder.name})
-    report_plots.speed_overlay_plot({("fam", "paper"): {"cases": cases}}, tmp_path,
+        cases.append({"sampled": {"controller.speed": v0}, "folder": folder.name})
+    cases.append({"sampled": {"controller.speed": 0.035}, "folder": None})   # no folder
+    report_plots.speed_overlay_plot({("fam", "paper"): cases}, tmp_path,
                                     tmp_path / "overlay.png")
     legend = [t.get_text() for t in figures[0].legends[0].get_texts()]
     assert legend == ["v0 = 15 mm/s", "v0 = 25 mm/s", "measured (solid)",
@@ -366,10 +400,10 @@ def test_report_figures_have_legends_and_one_scale(tmp_path: Path,
     assert_units(figures[0])
     paper = read_paper_table("table1_gains.csv")
     alphas = sorted({float(r["alpha1"]) for r in paper})
-    grid = [{"values": {"controller.alpha1": a, "controller.alpha2": b}, "status": "completed",
+    grid = [{"sampled": {"controller.alpha1": a, "controller.alpha2": b}, "status": "completed",
              "metrics_converged": {"e_w_mm": {"rms": 0.01 * a / b}}} for a in alphas
             for b in alphas]
-    report_plots.table1_heatmaps({"fam": {"cases": grid}}, paper, tmp_path / "t1.png")
+    report_plots.table1_heatmaps({"fam": grid}, paper, tmp_path / "t1.png")
     images = [ax.images[0] for ax in figures[1].axes if ax.images]
     assert len(images) == 2 and images[0].norm.vmin == images[1].norm.vmin
     assert images[0].norm.vmax == images[1].norm.vmax == pytest.approx(1.9311)
@@ -379,14 +413,14 @@ def test_report_figures_have_legends_and_one_scale(tmp_path: Path,
 
 def test_bode_plot_labels_the_minus_3_db_line(tmp_path: Path,
                                               monkeypatch: pytest.MonkeyPatch) -> None:
-    from hardware_bridge import output
+    from cosim.files import freqresp_files
 
     figures = []
-    monkeypatch.setattr(output, "save_figure", lambda f, p: figures.append(f))
+    monkeypatch.setattr(plots, "save_figure", lambda f, p: figures.append(f))
     model = SimpleNamespace(evaluate=lambda f: 1 / (1 + 1j * np.asarray(f) / 100.0))
     measured = SimpleNamespace(frequencies=np.array([10.0, 100.0]),
                                gain_db=np.array([0.0, -3.0]), phase_deg=np.array([-5.7, -45]))
-    output.bode_plot(measured, model, model, tmp_path / "bode.png")
+    freqresp_files.bode_plot(measured, model, model, tmp_path / "bode.png")
     gain = figures[0].axes[0]
     assert "-3 dB" in line(gain, "-3 dB").get_label()
     assert line(gain, "-3 dB").get_ydata()[0] == pytest.approx(-3.0103)
@@ -405,8 +439,8 @@ def test_frames_csv_starts_with_time_and_groups_the_columns(tmp_path: Path) -> N
 
 
 def test_plot_modules_import_without_matplotlib() -> None:
-    code = ("import sys, cosim.files.plots, cosim.files.report_plots, cosim.files.animation; "
-            "print('matplotlib' in sys.modules)")
+    code = ("import sys, cosim.files.plots, cosim.files.report_plots, cosim.files.animation, "
+            "cosim.files.study_plots; print('matplotlib' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=60, check=True)
     assert out.stdout.strip() == "False"

@@ -5,11 +5,11 @@ pyplot's, so that drawing one never changes the backend of a notebook or a GUI).
 Closed-loop runs get the paper's Figs. 8-10 (``closed_loop_plots``: paths in both images with
 the error drawn to scale in a zoomed inset, errors and speed over time, the path in 3D and on
 the surface) and, when asked, the run as an animation in both images (Figs. 7 and 11,
-``cosim.files.animation``); hardware-in-the-loop runs their loop timing (``loop_timing.png``);
-sweeps the paper's Table I as a heat map, or a plot against the one swept key
-(``sweep_plots``); studies their parameters (``parameters_plot``) and Table I beside the
-paper's on one colour scale (``heatmap_pair_plots``). Lengths are drawn in mm, images in px;
-every axis says its unit. Each ``*_plot`` writes the figure its ``*_figure`` draws.
+``cosim.files.animation``); hardware-in-the-loop runs their loop timing (``loop_timing.png``).
+Studies and sweeps have their plots in ``cosim.files.study_plots``, the report its figures in
+``cosim.files.report_plots``; both draw with the helpers here (``new_figure``, ``save_figure``,
+``axis_label``, the speed profiles of Fig. 10). Lengths are drawn in mm, images in px; every
+axis says its unit. Each ``*_plot`` writes the figure its ``*_figure`` draws.
 """
 
 from __future__ import annotations
@@ -26,7 +26,6 @@ from cosim.files.results import write_atomic
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
-    from matplotlib.colors import Normalize
     from matplotlib.figure import Figure
 
     from cosim.run.closed_loop import RunResult
@@ -38,13 +37,9 @@ __all__ = [
     "draw_speed_profiles",
     "errors_figure",
     "errors_plot",
-    "heatmap_norm",
-    "heatmap_pair_plots",
     "image_references",
     "loop_timing_plot",
     "new_figure",
-    "parameters_figure",
-    "parameters_plot",
     "path3d_figure",
     "path3d_plot",
     "paths_figure",
@@ -54,14 +49,8 @@ __all__ = [
     "save_figure",
     "setting_unit",
     "speed_figure",
-    "speed_overlay_figure",
     "speed_plot",
     "speed_profile_legend",
-    "sweep_heatmap_figure",
-    "sweep_heatmap_plot",
-    "sweep_line_figure",
-    "sweep_line_plot",
-    "sweep_plots",
 ]
 
 SIDES = ("left", "right")
@@ -605,24 +594,6 @@ def path3d_plot(result: RunResult, path: Path, title: str = "") -> None:
     save_figure(path3d_figure(result, title), path)
 
 
-def sweep_plots(summary: Mapping[str, Any], out_dir: Path) -> list[Path]:
-    """``heatmap.png`` for two swept keys, ``sweep.png`` for one, and for a sweep of v0
-    (``controller.speed``) ``overlay.png``, the paper's Fig. 10; returns the paths written
-    (none for three or more keys). ``summary`` is ``run_scenario``'s sweep summary."""
-    keys, out_dir = list(summary["sweep"]), Path(out_dir)
-    if len(keys) == 2:
-        sweep_heatmap_plot(summary, out_dir / "heatmap.png")
-        return [out_dir / "heatmap.png"]
-    if len(keys) != 1:
-        return []
-    sweep_line_plot(summary, out_dir / "sweep.png")
-    written = [out_dir / "sweep.png"]
-    if keys == ["controller.speed"]:
-        save_figure(speed_overlay_figure(summary, out_dir), out_dir / "overlay.png")
-        written.append(out_dir / "overlay.png")
-    return written
-
-
 # ---- speed profiles (the paper's Fig. 10) ----
 
 def read_speed_profile(path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -661,230 +632,8 @@ def speed_profile_legend(colors: Mapping[float, str]) -> list:
                       Line2D([], [], color="k", lw=0.7, ls="--", label="v0 commanded (dashed)")]
 
 
-def speed_overlay_figure(summary: Mapping[str, Any], out_dir: Path) -> Figure:
-    """The paper's Fig. 10 for a sweep of ``controller.speed``: every case's speed on the
-    surface over time (mm/s), its v0 dashed, from the cases' ``frames.csv``."""
-    profiles = []
-    for case in summary["cases"]:
-        frames = Path(out_dir) / case["folder"] / "frames.csv"
-        if frames.is_file():
-            profiles.append((case["values"]["controller.speed"] * 1e3,
-                             *read_speed_profile(frames)))
-    fig = new_figure(9, 4.8)
-    ax = fig.subplots()
-    colors = draw_speed_profiles(ax, profiles)
-    ax.set_ylabel("spot speed on the surface (mm/s)")
-    fig.legend(handles=speed_profile_legend(colors), loc="outside right upper", fontsize=8)
-    fig.suptitle(f"{summary['scenario']['name']}: speed profiles (paper Fig. 10)", fontsize=10)
-    return fig
-
-
-# ---- sweeps (the paper's Table I) ----
-
-def _label(value: Any) -> str:
-    return f"{value:g}" if isinstance(value, float) else str(value)
-
-
-def _converged_rms(case: Mapping[str, Any], key: str) -> float:
-    value = (case.get("metrics_converged") or {}).get(key, {}).get("rms")
-    return math.nan if value is None else float(value)
-
-
-def _heat_grid(summary: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
-    """Converged RMS e_w (mm) and completed-or-not over a two-key sweep, the first key down
-    the rows."""
-    (_, rows), (_, cols) = summary["sweep"].items()
-    cases = summary["cases"]  # grid order: the first key outermost
-    grid = np.array([_converged_rms(c, "e_w_mm") for c in cases]).reshape(len(rows), len(cols))
-    ok = np.array([c["status"] == "completed" for c in cases]).reshape(grid.shape)
-    return grid, ok
-
-
-def heatmap_norm(summaries: Sequence[Mapping[str, Any]]) -> Normalize:
-    """One colour scale for the heat maps of several two-key sweeps: their completed cases'
-    RMS e_w (mm), logarithmic when it spans more than a decade."""
-    from matplotlib.colors import LogNorm, Normalize
-
-    values = [grid[ok & np.isfinite(grid) & (grid > 0)] for grid, ok in map(_heat_grid,
-                                                                            summaries)]
-    finite = np.concatenate([*values, np.empty(0)])
-    if not finite.size:
-        return Normalize(0.0, 1.0)
-    low, high = float(finite.min()), float(finite.max())
-    if high > 10 * low:
-        return LogNorm(low, high)
-    return Normalize(low, high if high > low else low + 1.0)
-
-
-def sweep_heatmap_figure(summary: Mapping[str, Any], norm: Normalize | None = None,
-                         failed: str = "not completed") -> Figure:
-    """Converged RMS e_w (mm) over a two-key grid as a table: the first key down the rows from
-    the top (the paper's Table I: alpha1 down, alpha2 across), cases that did not complete
-    marked X, the best completed case outlined; ``norm`` (``heatmap_norm``) to share a colour
-    scale, ``failed`` says what an X is."""
-    from matplotlib import colormaps
-
-    (row_key, rows), (col_key, cols) = summary["sweep"].items()
-    grid, ok = _heat_grid(summary)
-    norm = norm or heatmap_norm([summary])
-    fig = new_figure(max(1.0 * len(cols) + 3.5, 6.5), 0.7 * len(rows) + 2.8)
-    ax = fig.subplots()
-    cmap = colormaps["viridis_r"].with_extremes(bad="0.85")
-    image = ax.imshow(np.ma.masked_invalid(np.where(ok, grid, np.nan)), cmap=cmap, norm=norm,
-                      origin="upper", aspect="auto")
-    fig.colorbar(image, ax=ax, label="RMS e_w after convergence (mm)")
-    _annotate_cells(ax, grid, ok, norm)
-    handles = _heatmap_legend(ax, grid, ok, failed)
-    ax.set_xticks(range(len(cols)), [_label(v) for v in cols])
-    ax.set_yticks(range(len(rows)), [_label(v) for v in rows])
-    ax.set(xlabel=axis_label(col_key, cols), ylabel=axis_label(row_key, rows))
-    ax.xaxis.set_label_position("top")  # the columns' key above them, as in a table
-    ax.xaxis.tick_top()
-    fig.suptitle(f"{summary['scenario']['name']}: RMS e_w after convergence (mm)", fontsize=10)
-    fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), fontsize=8)
-    return fig
-
-
-def _annotate_cells(ax: Axes, grid: np.ndarray, ok: np.ndarray, norm: Normalize) -> None:
-    """Each cell's value, or X where the case did not complete."""
-    for (i, j), value in np.ndenumerate(grid):
-        if not ok[i, j]:
-            ax.text(j, i, "X", ha="center", va="center", color="C3", fontsize=16,
-                    fontweight="bold")
-        elif math.isfinite(value):  # dark text on the bright (low) end of viridis_r
-            color = "k" if norm(value) < 0.5 else "w"
-            ax.text(j, i, f"{value:.3g}", ha="center", va="center", fontsize=8, color=color)
-
-
-def _heatmap_legend(ax: Axes, grid: np.ndarray, ok: np.ndarray, failed: str) -> list:
-    """Outline the best completed case; the legend's handles for every mark drawn."""
-    from matplotlib.lines import Line2D
-    from matplotlib.patches import Patch, Rectangle
-
-    handles = []
-    if (~ok).any():
-        handles.append(Line2D([], [], ls="none", marker="X", color="C3", ms=9,
-                              label=f"X: {failed}"))
-    if np.any(ok & np.isfinite(grid)):
-        i, j = np.unravel_index(np.nanargmin(np.where(ok, grid, np.nan)), grid.shape)
-        ax.add_patch(Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, ec="C3", lw=2,
-                               gid="best-case"))
-        handles.append(Patch(fill=False, ec="C3", lw=2,
-                             label="red box: lowest RMS e_w of the completed cases"))
-    if np.any(ok & ~np.isfinite(grid)):
-        handles.append(Patch(fc="0.85", label="grey: no value"))
-    return handles
-
-
-def sweep_heatmap_plot(summary: Mapping[str, Any], path: Path, norm: Normalize | None = None,
-                       failed: str = "not completed") -> None:
-    """Write ``sweep_heatmap_figure`` as PNG."""
-    save_figure(sweep_heatmap_figure(summary, norm, failed), path)
-
-
-def heatmap_pair_plots(ours: Mapping[str, Any], paper: Mapping[str, Any],
-                       out_dir: Path) -> list[Path]:
-    """``heatmap.png`` (ours) and ``heatmap-paper.png`` (the paper's Table I) on one colour
-    scale; both are two-key sweep summaries over the same grid."""
-    norm = heatmap_norm([ours, paper])
-    paths = [Path(out_dir) / "heatmap.png", Path(out_dir) / "heatmap-paper.png"]
-    sweep_heatmap_plot(ours, paths[0], norm)
-    sweep_heatmap_plot(paper, paths[1], norm, failed="the test failed in the paper")
-    return paths
-
-
-_LINE_METRICS = (("e_w_mm", "RMS e_w (3D)"), ("e_L_mm", "RMS e_L (left image)"),
-                 ("e_R_mm", "RMS e_R (right image)"))
-
-
-def sweep_line_figure(summary: Mapping[str, Any]) -> Figure:
-    """Converged RMS e_w, e_L and e_R (mm) against the one swept value: joined by lines for a
-    number, markers side by side for categories; cases that did not complete marked X."""
-    ((key, values),) = summary["sweep"].items()
-    cases = summary["cases"]
-    numeric = _numeric(values)
-    x = np.array(values, float) if numeric else np.arange(len(values), dtype=float)
-    fig = new_figure(8, 4.5)
-    ax = fig.subplots()
-    for n, (metric, label) in enumerate(_LINE_METRICS):
-        y = [_converged_rms(c, metric) for c in cases]
-        if numeric:
-            ax.plot(x, y, "o-", lw=1, ms=4, label=label)
-        else:  # no line across categories: each metric's markers beside the others
-            ax.plot(x + (n - 1) * 0.12, y, "o", ms=6, label=label)
-    failed = np.array([c["status"] != "completed" for c in cases])
-    if failed.any():
-        ax.plot(x[failed], np.full(failed.sum(), 0.03), "X", color="C3", ms=10,
-                transform=ax.get_xaxis_transform(), label="not completed")
-    if not numeric:
-        ax.set_xticks(x, [_label(v) for v in values])
-        ax.set_xlim(x[0] - 0.5, x[-1] + 0.5)
-    ax.set(xlabel=axis_label(key, values), ylabel="RMS error after convergence (mm)",
-           title=f"{summary['scenario']['name']}: errors against {key}")
-    ax.set_ylim(bottom=0)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    return fig
-
-
-def sweep_line_plot(summary: Mapping[str, Any], path: Path) -> None:
-    """Write ``sweep_line_figure`` as PNG."""
-    save_figure(sweep_line_figure(summary), path)
-
-
-# ---- studies ----
-
-def _bin_positions(bins: Sequence[Mapping[str, Any]]) -> tuple[np.ndarray, list[str] | None]:
-    """Bin centres, or positions 0.. and labels when the bins are categories."""
-    if all(_numeric((b["low"], b["high"])) for b in bins):
-        return np.array([(b["low"] + b["high"]) / 2 for b in bins], float), None
-    return np.arange(len(bins), dtype=float), [_label(b["low"]) for b in bins]
-
-
-def parameters_figure(summary: Mapping[str, Any]) -> Figure:
-    """Per varied parameter, side by side: the success rate (0..1) and the median RMS e_w of
-    the completed cases (mm, from 0, so that noise does not look like a trend), each point
-    with its case count; the envelope limit, if any, as a dotted line."""
-    keys = list(summary["by_parameter"])
-    fig = new_figure(11, 2.8 * len(keys) + 0.6)
-    axes = fig.subplots(len(keys), 2, squeeze=False)
-    limits = (summary.get("envelope") or {}).get("limits", {})
-    for (rate_ax, rms_ax), key in zip(axes, keys, strict=True):
-        bins = summary["by_parameter"][key]
-        x, labels = _bin_positions(bins)
-        rate = [math.nan if b["success_rate"] is None else b["success_rate"] for b in bins]
-        rms = [math.nan if b["rms_e_w_mm_median"] is None else b["rms_e_w_mm_median"]
-               for b in bins]
-        style = "o-" if labels is None else "o"
-        rate_ax.plot(x, rate, style, color="C0", label="success rate")
-        rms_ax.plot(x, rms, style, color="C3", label="median RMS e_w (completed cases)")
-        for b, xi, yi in zip(bins, x, rate, strict=True):
-            rate_ax.annotate(f"{b['cases']}", (xi, yi), textcoords="offset points",
-                             xytext=(0, 5), ha="center", fontsize=7, color="0.3")
-        rate_ax.set(ylabel="success rate (share)", ylim=(-0.05, 1.12))
-        rms_ax.set(ylabel="median RMS e_w (mm)")
-        rms_ax.set_ylim(bottom=0, top=max(np.nanmax(rms + [0.0]) * 1.25, 1e-3))
-        for ax in (rate_ax, rms_ax):
-            ax.set_xlabel(axis_label(key, labels or ()))
-            if labels is not None:
-                ax.set_xticks(x, labels)
-                ax.set_xlim(-0.5, len(labels) - 0.5)
-            if limits.get(key) is not None:
-                ax.axvline(limits[key], color="k", ls=":", lw=1, label="envelope limit")
-            ax.grid(alpha=0.3)
-            ax.legend(loc="lower left", fontsize=7)
-    fig.suptitle(f"{summary['study']}: success rate and RMS e_w per parameter "
-                 "(numbers: cases per point)", fontsize=10)
-    return fig
-
-
-def parameters_plot(summary: Mapping[str, Any], path: Path) -> None:
-    """Write ``parameters_figure`` as PNG (``parameters.png`` of a study)."""
-    save_figure(parameters_figure(summary), path)
-
-
 # ---- hardware in the loop (gcs-hardening): the paced loop's period and jitter ----
-# (the Bode plot of the frequency-response check moved to hardware_bridge/output.py)
+# (the Bode plot of the frequency-response check: cosim/files/freqresp_files.py)
 
 def loop_timing_plot(trace: Mapping[str, np.ndarray], nominal: float, path: Path,
                      title: str = "") -> None:

@@ -23,22 +23,23 @@ __all__ = ["speed_overlay_plot", "table1_heatmaps"]
 LABEL = {"paper": "paper's law", "learned-jacobian": "learned Jacobian"}
 
 
-def speed_overlay_plot(summaries: Mapping[tuple[str, str], dict], root: Path,
+def speed_overlay_plot(sweeps: Mapping[tuple[str, str], list[dict]], root: Path,
                        path: Path) -> None:
     """One panel per (family, controller): the spot's speed on the surface over time for
     every v0 of the sweep (mm/s, solid), with each v0 dashed in the same colour; one legend
-    for all panels."""
-    keys = sorted(summaries)
+    for all panels. ``sweeps``: the cases' records (``cases.jsonl``) of
+    ``root/<family>/table2/<controller>``, whose case folders hold their ``frames.csv``."""
+    keys = sorted(sweeps)
     fig = new_figure(4.2 * len(keys), 4.4)
     axes = fig.subplots(1, len(keys), squeeze=False, sharey=True)[0]
     colors: dict[float, str] = {}
     for ax, key in zip(axes, keys, strict=True):
         family, controller = key
         folder = root / family / "table2" / controller
-        profiles = [(case["values"]["controller.speed"] * 1e3,
+        profiles = [(case["sampled"]["controller.speed"] * 1e3,
                      *read_speed_profile(folder / case["folder"] / "frames.csv"))
-                    for case in summaries[key]["cases"]
-                    if (folder / case["folder"] / "frames.csv").is_file()]
+                    for case in sweeps[key]
+                    if case.get("folder") and (folder / case["folder"] / "frames.csv").is_file()]
         draw_speed_profiles(ax, profiles, colors)
         ax.set_title(f"{family}: {LABEL.get(controller, controller)}", fontsize=10)
     axes[0].set_ylabel("spot speed on the surface (mm/s)")
@@ -52,8 +53,8 @@ def _grid(cases: list[dict], alphas: list[float]) -> tuple[np.ndarray, np.ndarra
     values = np.full((len(alphas), len(alphas)), np.nan)
     ok = np.zeros_like(values, dtype=bool)
     for case in cases:
-        i = alphas.index(case["values"]["controller.alpha1"])
-        j = alphas.index(case["values"]["controller.alpha2"])
+        i = alphas.index(case["sampled"]["controller.alpha1"])
+        j = alphas.index(case["sampled"]["controller.alpha2"])
         rms = (case.get("metrics_converged") or {}).get("e_w_mm", {}).get("rms")
         values[i, j] = math.nan if rms is None else rms
         ok[i, j] = case["status"] == "completed"
@@ -68,10 +69,11 @@ def _paper_grid(paper: list[dict], alphas: list[float]) -> np.ndarray:
     return values
 
 
-def table1_heatmaps(summaries: Mapping[str, dict], paper: list[dict], path: Path) -> None:
-    """The paper's Table I beside ours for each family, one logarithmic colour scale for all;
-    alpha1 down the rows (0.1 at the top) and alpha2 across, as the paper prints it; X marks a
-    run that did not complete (the paper's failed tests), explained in the legend."""
+def table1_heatmaps(grids: Mapping[str, list[dict]], paper: list[dict], path: Path) -> None:
+    """The paper's Table I beside ours for each family (its cases' records), one logarithmic
+    colour scale for all; alpha1 down the rows (0.1 at the top) and alpha2 across, as the paper
+    prints it; X marks a run that did not complete (the paper's failed tests), explained in the
+    legend."""
     from matplotlib import colormaps
     from matplotlib.colors import LogNorm
     from matplotlib.lines import Line2D
@@ -79,8 +81,8 @@ def table1_heatmaps(summaries: Mapping[str, dict], paper: list[dict], path: Path
     alphas = sorted({float(r["alpha1"]) for r in paper})
     paper_values = _paper_grid(paper, alphas)
     panels = [("paper (Table I)", paper_values, ~np.isnan(paper_values))]
-    for family, summary in summaries.items():
-        panels.append((f"ours, {family}", *_grid(summary["cases"], alphas)))
+    for family, cases in grids.items():
+        panels.append((f"ours, {family}", *_grid(cases, alphas)))
     finite = np.concatenate([v[ok & np.isfinite(v)] for _, v, ok in panels])
     norm = LogNorm(vmin=max(float(finite.min()), 1e-4), vmax=float(finite.max()))
     cmap = colormaps["viridis_r"].with_extremes(bad="0.85")

@@ -6,7 +6,9 @@ complete or absent.
 
 from __future__ import annotations
 
+import copy
 import csv
+import functools
 import io
 import json
 import os
@@ -27,7 +29,7 @@ __all__ = ["FRAME_COLUMNS", "environment_info", "frame_columns", "write_atomic",
            "write_frames", "write_json"]
 
 PACKAGES = ("lasersteer", "fmpy", "numpy", "scipy", "control", "opencv-python-headless",
-            "matplotlib")
+            "matplotlib", "pipython")
 # frames.csv, for people: time; the errors (3D, then each image in px and mm); the speed (in
 # the world, and relative to the surface); where the spot is along the path; the true spot in
 # the world (m) and in each image (px); then the controller's own columns, as it names them
@@ -97,16 +99,18 @@ def _git_commit() -> str | None:
 
 def environment_info() -> dict[str, Any]:
     """Versions and provenance recorded next to every result."""
+    return {"created": datetime.now(UTC).isoformat(timespec="seconds"),
+            **copy.deepcopy(_provenance())}
+
+
+@functools.cache
+def _provenance() -> dict[str, Any]:
+    """What does not change while a process runs (asked once: a study records it per case)."""
     versions = {}
     for package in PACKAGES:
         try:
             versions[package] = metadata.version(package)
         except metadata.PackageNotFoundError:
             versions[package] = None
-    return {
-        "created": datetime.now(UTC).isoformat(timespec="seconds"),
-        "python": sys.version.split()[0],
-        "platform": platform.platform(),
-        "git_commit": _git_commit(),
-        "packages": versions,
-    }
+    return {"python": sys.version.split()[0], "platform": platform.platform(),
+            "git_commit": _git_commit(), "packages": versions}
