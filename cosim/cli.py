@@ -87,7 +87,8 @@ def _run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario, overrides)
     out = args.out or Path("results") / scenario.name
     summary = run_scenario(scenario, out, workers=args.workers, cluster=args.cluster,
-                           fmu_dir=args.fmu_dir, progress=not args.quiet, restart=args.restart)
+                           fmu_dir=args.fmu_dir, progress=not args.quiet, restart=args.restart,
+                           animation=args.animation)
     if scenario["sweep"]:
         return _print_batch(summary, out, list(scenario["sweep"]))
     from cosim.batch.digest import format_metrics
@@ -190,10 +191,11 @@ examples:
 A sweep (a [sweep] table, or --set sweep.<section.key>=[...]) is a grid over the scenario and
 runs as a study (see 'lasersteer study --help'): one folder per case (controller.speed-0.015),
 cases.jsonl, cases.csv, summary.json and plots (heatmap.png for two swept keys, sweep.png for
-one); rerun the same command to resume it (--restart: run every case again). Exit code 1 if the
-scenario is invalid, a swept plant value does not fit the FMUs (nothing runs), the FMUs do not
-build or load, a single run raises, any sweep case raised (the other cases still run and are
-written), or another run is writing the same --out folder.
+one, and overlay.png, paper Fig. 10, for a sweep of controller.speed; the case folders have no
+animation.gif unless --animation); rerun the same command to resume it (--restart: run every
+case again). Exit code 1 if the scenario is invalid, a swept plant value does not fit the FMUs
+(nothing runs), the FMUs do not build or load, a single run raises, any sweep case raised (the
+other cases still run and are written), or another run is writing the same --out folder.
 
 Hardware in the loop (--mirror emulator|hardware): the run prints its loop timing and writes
 loop_timing.png; a lost link, a controller error or the watchdog ends it with its status
@@ -218,6 +220,9 @@ def _add_run(commands: argparse._SubParsersAction) -> None:
     run.add_argument("--fmu-dir", type=Path, default=None,
                      help="where to build the FMUs (default: build/fmu)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--animation", action=argparse.BooleanOptionalAction, default=None,
+                     help="write animation.gif, the run in both images (about a second) "
+                          "(default: for one case, not for a sweep's cases)")
     run.add_argument("--mirror", choices=("fmu", "emulator", "hardware"), default=None,
                      help="the mirror in the loop: the FMU (default), the virtual E-727, or a "
                           "real E-727 at --address (paced in wall-clock time)")

@@ -73,7 +73,7 @@ def single(tmp_path_factory: pytest.TempPathFactory, fmu_dir: Path) -> tuple[Pat
 
 def test_single_run_writes_every_file(single: tuple[Path, dict]) -> None:
     out, summary = single
-    for name in CASE_FILES:
+    for name in (*CASE_FILES, "animation.gif"):  # one case: with its animation
         assert (out / name).is_file(), name
     assert not list(out.glob(".*partial"))
     assert json.loads((out / "summary.json").read_text())["status"] == summary["status"]
@@ -112,6 +112,7 @@ def test_csv_rows_match_the_run(single: tuple[Path, dict]) -> None:
         assert len(series["time"]) == len(frames["time"]) * steps_per_frame + 1
     assert {"mirror.angle_a", "target.spot_x", "left.spot_u"} <= set(series)
     assert {"e_L_px", "e_w_mm", "speed_mm_s", "true_left_u", "spot_z"} <= set(frames)
+    assert list(frames)[:3] == ["time", "e_w_mm", "e_L_px"]   # for people: time first
 
 
 def test_metrics_are_the_statistics_of_frames_csv(single: tuple[Path, dict]) -> None:
@@ -180,17 +181,32 @@ def test_speed_sweep_in_one_process(tmp_path: Path, fmu_dir: Path,
         assert folder.name == f"controller.speed-{row['controller.speed']}"
         for name in CASE_FILES:
             assert (folder / name).is_file(), (folder, name)
+        assert not (folder / "animation.gif").exists()   # not in a sweep unless asked
         saved = json.loads((folder / "summary.json").read_text())
         assert float(row["e_w_mm_rms_converged"]) == saved["metrics_converged"]["e_w_mm"]["rms"]
         assert row["status"] == saved["status"] == case["status"]
     # the v0 = 25 mm/s case is the single run: runs are deterministic
     assert cases[1]["metrics"] == single[1]["metrics"]
     assert_png(out / "sweep.png")
+    assert_png(out / "overlay.png")   # a sweep of v0: the paper's Fig. 10
     assert summary["finished"] == 2 and sum(summary["statuses"].values()) == 2
     assert [c["sampled"] for c in cases] == [{"controller.speed": 0.015},
                                              {"controller.speed": 0.025}]
     text = format_cases(summary["study"], cases, ["controller.speed"])
     assert len(text.splitlines()) == 2 + 2 and "0.015" in text
+
+
+def test_a_sweep_draws_animations_only_when_asked(tmp_path: Path,
+                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    from cosim.batch import runner
+
+    asked = []
+    monkeypatch.setattr(runner, "run_study", lambda *a, **options: asked.append(options))
+    scenario = sweep_scenario(tmp_path, '"controller.speed" = [0.015, 0.025]')
+    for animation in (None, False, True):
+        runner.run_scenario(scenario, tmp_path / "out", workers=1, progress=False,
+                            animation=animation)
+    assert [options["animation"] for options in asked] == [False, False, True]
 
 
 def test_gain_grid_in_worker_processes(tmp_path: Path, fmu_dir: Path,

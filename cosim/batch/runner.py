@@ -7,6 +7,10 @@ CSVs, plots and last ``summary.json``) while the folder's lock is held. A scenar
 ``cosim.batch.study.run_study`` with a results folder per case (``controller.speed-0.015``),
 ``cases.jsonl``, ``cases.csv``, ``summary.json`` and plots, resumable like any study.
 
+One case also gets its ``animation.gif`` (the run in both images, paper Figs. 7 and 11; about a
+second of drawing) unless ``animation=False``; a sweep's cases get one only with
+``animation=True``.
+
 This module imports matplotlib only when it writes plots.
 """
 
@@ -32,7 +36,8 @@ __all__ = ["describe_scenarios", "run_scenario"]
 
 def run_scenario(scenario: Scenario, out_dir: Path, *, workers: int | None = None,
                  cluster: str | None = None, fmu_dir: Path | None = None,
-                 progress: bool = True, restart: bool = False) -> dict[str, Any]:
+                 progress: bool = True, restart: bool = False,
+                 animation: bool | None = None) -> dict[str, Any]:
     """Run ``scenario`` in closed loop and write its results folder.
 
     Parameters
@@ -50,6 +55,9 @@ def run_scenario(scenario: Scenario, out_dir: Path, *, workers: int | None = Non
         Show a progress bar on stderr: simulated time for one case, cases for a sweep.
     restart : bool
         A sweep: run every case again, even those an earlier run into ``out_dir`` logged.
+    animation : bool, optional
+        Also write ``animation.gif`` into the case's folder; default (None) yes for one case,
+        no for a sweep's cases.
 
     Returns
     -------
@@ -74,11 +82,12 @@ def run_scenario(scenario: Scenario, out_dir: Path, *, workers: int | None = Non
     Executor(workers=workers, cluster=cluster)  # refuse a bad executor before anything runs
     if scenario["sweep"]:
         return run_study(sweep_study(scenario), out_dir, workers=workers, cluster=cluster,
-                         fmu_dir=fmu_dir, progress=progress, restart=restart)
+                         fmu_dir=fmu_dir, progress=progress, restart=restart,
+                         animation=bool(animation))
     fmu_paths = build_fmus(fmu_dir, controllers=True)
     with folder_lock(Path(out_dir)), _time_bar(scenario, progress) as report:
         result = run_case(scenario, fmu_paths, progress=report)
-        return write_case(result, scenario, Path(out_dir))
+        return write_case(result, scenario, Path(out_dir), animation=animation is not False)
 
 
 @contextlib.contextmanager

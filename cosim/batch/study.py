@@ -14,8 +14,10 @@ whatever the executor.
 
 Results folder: ``study.json``, ``cases.jsonl``, ``cases.csv``, ``summary.json`` (counts,
 per-parameter success rate and RMS e_w, the envelope, the paper's Table I beside ours for the
-gain grid), plots (``parameters.png``, ``heatmap.png``, ``heatmap-paper.png``, ``sweep.png``)
-and, with ``case_folders``, one folder per case (``cosim.files.case_files``).
+gain grid), plots (``cosim.files.study_plots``: ``parameters.png``, ``heatmap.png``,
+``heatmap-paper.png``, ``sweep.png``, and ``overlay.png`` for a grid over ``controller.speed``
+with case folders) and, with ``case_folders``, one folder per case (``cosim.files.case_files``;
+``animation.gif`` only if ``run_study`` is asked for it).
 """
 
 from __future__ import annotations
@@ -57,7 +59,7 @@ __all__ = ["CaseJob", "analyse_study", "run_study", "run_study_case"]
 
 def run_study(study: Study, out_dir: Path, *, workers: int | None = None,
               cluster: str | None = None, fmu_dir: Path | None = None, progress: bool = True,
-              restart: bool = False) -> dict[str, Any]:
+              restart: bool = False, animation: bool = False) -> dict[str, Any]:
     """Run every case of ``study`` not yet in ``out_dir``'s log, then write the analysis.
 
     Parameters
@@ -76,6 +78,10 @@ def run_study(study: Study, out_dir: Path, *, workers: int | None = None,
         A progress bar with the time left on stderr.
     restart : bool
         Forget the cases an earlier run logged in ``out_dir`` and run them all again.
+    animation : bool
+        With ``study.case_folders``, each case folder also gets its ``animation.gif`` (about a
+        second of drawing per case; off by default in studies and sweeps). Not part of the
+        study's identity: cases a resumed run skips keep the folders they had.
 
     Returns
     -------
@@ -106,13 +112,13 @@ def run_study(study: Study, out_dir: Path, *, workers: int | None = None,
         claim_folder(study, out_dir)
         before = logged_indices(out_dir)
         todo = [i for i in range(study.case_count) if i not in before]
-        _run_cases(study, out_dir, todo, len(before), executor, fmu_dir, progress)
+        _run_cases(study, out_dir, todo, len(before), executor, fmu_dir, progress, animation)
         return analyse_study(study, out_dir)
 
 
 def _run_cases(study: Study, out_dir: Path, todo: list[int], before: int, executor: Executor,
-               fmu_dir: Path | None, progress: bool) -> None:
-    jobs = _LazyJobs(study, None if fmu_dir is None else str(fmu_dir))
+               fmu_dir: Path | None, progress: bool, animation: bool = False) -> None:
+    jobs = _LazyJobs(study, None if fmu_dir is None else str(fmu_dir), animation)
     with CaseLog(out_dir) as log, _case_bar(study, before, progress) as advance:
         def done(index: int, record: dict) -> None:
             files = record.pop("files", None)
@@ -161,8 +167,8 @@ def _write_folder(folder: Path, files: Mapping[str, bytes]) -> None:
 class _LazyJobs(Sequence):
     """The jobs of ``run_jobs``, built when submitted (flat memory for 10 000 cases)."""
 
-    def __init__(self, study: Study, fmu_dir: str | None):
-        self.study, self.fmu_dir = study, fmu_dir
+    def __init__(self, study: Study, fmu_dir: str | None, animation: bool = False):
+        self.study, self.fmu_dir, self.animation = study, fmu_dir, animation
         self.data = copy.deepcopy(study.scenario.given)
         self.source = str(study.scenario.source) if study.scenario.source else None
 
@@ -171,7 +177,8 @@ class _LazyJobs(Sequence):
 
     def __getitem__(self, index: int) -> CaseJob:  # type: ignore[override]
         return CaseJob(self.study.scenario.name, self.data, self.source,
-                       case_at(self.study, index), list(self.study.metrics), self.fmu_dir)
+                       case_at(self.study, index), list(self.study.metrics), self.fmu_dir,
+                       self.animation)
 
 
 # ---- one case (anywhere) ----
@@ -181,7 +188,8 @@ class CaseJob:
     """What a worker needs to run one case: plain, picklable values.
 
     ``scenario`` is the base scenario as given (``Scenario.given``), ``case`` one ``case_at``,
-    ``metrics`` the study's metric keys, ``fmu_dir`` where the worker builds the FMUs.
+    ``metrics`` the study's metric keys, ``fmu_dir`` where the worker builds the FMUs,
+    ``animation`` whether a case folder gets its ``animation.gif``.
     """
 
     name: str
@@ -190,6 +198,7 @@ class CaseJob:
     case: dict[str, Any]
     metrics: list[str]
     fmu_dir: str | None
+    animation: bool = False
 
     def base(self) -> Scenario:
         source = Path(self.source) if self.source else None
@@ -224,7 +233,8 @@ def run_study_case(job: CaseJob, shipped: FmuBundle | None = None) -> dict[str, 
         scenario = scenario.with_overrides(job.case["overrides"])
         result = run_case(scenario, _worker_fmus(job.fmu_dir, shipped))
         summary = case_summary(result, scenario)
-        files = _rendered(lambda d: write_case(result, scenario, d)) if folder else None
+        files = (_rendered(lambda d: write_case(result, scenario, d, animation=job.animation))
+                 if folder else None)
     except Exception as error:  # recorded, so that the study goes on
         summary = error_summary(scenario, error)
         files = _rendered(lambda d: write_error_case(summary, d)) if folder else None
@@ -257,21 +267,29 @@ def analyse_study(study: Study, out_dir: Path) -> dict[str, Any]:
 
 
 def _plots(study: Study, summary: Mapping[str, Any], records: list[dict], out_dir: Path) -> None:
-    from cosim.files.study_plots import grid_heatmap_plot, grid_line_plot, parameter_plot
+    from cosim.files.study_plots import (
+        grid_heatmap_plot,
+        grid_line_plot,
+        heatmap_pair_plots,
+        parameter_plot,
+        speed_overlay_plot,
+    )
 
     if summary["by_parameter"]:
         parameter_plot(summary, out_dir / "parameters.png")
     if study.draws != 1 or len(records) != study.case_count:
         return
     if len(study.grid) == 2:
-        grid_heatmap_plot(study.grid, [rms_e_w(r) for r in records],
-                          [r["status"] == COMPLETED for r in records], study.name,
-                          out_dir / "heatmap.png")
-    if gain_grid(study) and summary["table1"]:
-        cells = summary["table1"]["cells"]
-        grid_heatmap_plot(study.grid, [c["paper_rms_e_w_mm"] for c in cells],
-                          [c["paper_rms_e_w_mm"] is not None for c in cells], "paper Table I",
-                          out_dir / "heatmap-paper.png")
+        ours = ([rms_e_w(r) for r in records], [r["status"] == COMPLETED for r in records])
+        if gain_grid(study) and summary["table1"]:  # beside the paper's, on one colour scale
+            cells = summary["table1"]["cells"]
+            paper = ([c["paper_rms_e_w_mm"] for c in cells],
+                     [c["paper_rms_e_w_mm"] is not None for c in cells])
+            heatmap_pair_plots(study.grid, ours, paper, study.name, out_dir)
+        else:
+            grid_heatmap_plot(study.grid, *ours, study.name, out_dir / "heatmap.png")
     if len(study.grid) == 1:
         ((key, values),) = study.grid.items()
         grid_line_plot(key, values, records, study.name, out_dir / "sweep.png")
+        if key == "controller.speed" and study.case_folders:  # the paper's Fig. 10
+            speed_overlay_plot(records, out_dir, study.name, out_dir / "overlay.png")

@@ -3,11 +3,14 @@
 Per case folder:
 
 ``timeseries.csv``  the master's series, one row per step (SI units, ``time`` in s)
-``frames.csv``      one row per camera frame: errors, true spot, controller values
+``frames.csv``      one row per camera frame: time, errors, speed, true spot, controller values
+                    (``cosim.files.results.FRAME_COLUMNS`` first)
 ``summary.json``    ``scenario``, ``seed``, ``controller``, ``status``, ``reason``, ``coverage``,
                     ``events``, ``metrics``, ``metrics_converged``, ``environment`` (written
                     last; for a hardware-in-the-loop run also ``loop_timing`` and ``message``)
 ``*.png``           ``paths``, ``errors``, ``speed``, ``path3d`` (and ``loop_timing``)
+``animation.gif``   the run in both images (paper Figs. 7, 11), when asked: by default for
+                    ``lasersteer run`` of one case, not for a sweep's or study's cases
 
 A case that raised (in a sweep or study) gets only ``summary.json``, with status ``error``,
 its ``message`` and ``traceback``. Every number that is not known (a metric of a run that
@@ -23,7 +26,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from cosim.files.results import environment_info, write_csv, write_json
+from cosim.files.results import environment_info, write_csv, write_frames, write_json
 from cosim.run.metrics import METRIC_KEYS
 
 if TYPE_CHECKING:
@@ -97,15 +100,17 @@ def error_summary(scenario: Scenario, error: BaseException) -> dict[str, Any]:
             "environment": environment_info()}
 
 
-def write_case(result: RunResult, scenario: Scenario, out_dir: Path) -> dict[str, Any]:
-    """Write a finished run's CSVs, plots and (last) ``summary.json``; return the summary."""
+def write_case(result: RunResult, scenario: Scenario, out_dir: Path, *,
+               animation: bool = False) -> dict[str, Any]:
+    """Write a finished run's CSVs, plots (with ``animation``, ``animation.gif`` too) and
+    (last) ``summary.json``; return the summary."""
     from cosim.files.plots import closed_loop_plots
 
     out_dir = Path(out_dir)
     summary = case_summary(result, scenario)
     write_csv(out_dir / "timeseries.csv", result.series)
-    write_csv(out_dir / "frames.csv", result.frames)
-    closed_loop_plots(result, out_dir, scenario=scenario)
+    write_frames(out_dir / "frames.csv", result.frames)
+    closed_loop_plots(result, out_dir, scenario=scenario, animation=animation)
     write_json(out_dir / SUMMARY, strict_json(summary))
     return summary
 

@@ -2,8 +2,9 @@
 ``freqresp.csv`` and the Bode plot ``bode.png``.
 
 ``hardware_bridge.freqresp`` measures and computes; this module only writes, through the
-result writers of ``cosim.files.results`` (every file complete or absent). matplotlib is
-imported only when the Bode plot is drawn.
+result writers of ``cosim.files.results`` (every file complete or absent). This module imports
+matplotlib only when the Bode plot is drawn (a Figure outside pyplot, ``cosim.files.plots``);
+python-control, which ``hardware_bridge.freqresp`` imports, loads it anyway.
 """
 
 from __future__ import annotations
@@ -49,23 +50,23 @@ def write_frequency_response(out_dir: Path, measured: FrequencyResponse, model: 
 def bode_plot(measured: FrequencyResponse, model: FittedModel, fitted: FittedModel, path: Path,
               title: str = "MirrorS334 frequency response") -> None:
     """Measured gain (dB) and phase (deg) over frequency (Hz) beside the reference model and
-    the fitted one, as a PNG."""
-    from cosim.files.plots import plt, save_figure
+    the fitted one, the -3 dB (half power) line that defines the bandwidth labelled, as a PNG."""
+    from cosim.files.plots import new_figure, save_figure
 
     f = measured.frequencies
     dense = np.geomspace(f.min() / 2, f.max() * 1.5, 400)
-    fig, (gain, phase) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
+    fig = new_figure(8, 7)
+    gain, phase = fig.subplots(2, 1, sharex=True)
     for curve, label, style in ((model.evaluate(dense), "reference model (FMU)", "k-"),
                                 (fitted.evaluate(dense), "fitted 2nd order + delay", "C1--")):
         gain.semilogx(dense, 20 * np.log10(np.abs(curve)), style, label=label)
         phase.semilogx(dense, np.degrees(np.unwrap(np.angle(curve))), style, label=label)
     gain.semilogx(f, measured.gain_db, "C0o", label="measured")
     phase.semilogx(f, measured.phase_deg, "C0o", label="measured")
-    gain.axhline(-3.0103, color="0.6", lw=0.8, ls=":")
+    gain.axhline(-3.0103, color="0.4", lw=0.9, ls=":", label="-3 dB (half power): bandwidth")
     gain.set(ylabel="gain (dB)", title=title)
     phase.set(xlabel="frequency (Hz)", ylabel="phase (deg)")
     for ax in (gain, phase):
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
-    fig.tight_layout()
     save_figure(fig, path)

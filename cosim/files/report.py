@@ -85,9 +85,10 @@ class _Runs:
     def _run(self, out: Path, scenario: Any, case_folders: bool) -> list[dict]:
         options = {"fmu_dir": self.fmu_dir, "progress": False, **self.executor}
         if not scenario["sweep"]:
-            return [{"sampled": {}, **run_scenario(scenario, out, **options)}]
+            return [{"sampled": {}, **run_scenario(scenario, out, animation=False,
+                                                   **options)}]
         run_study(sweep_study(scenario, case_folders=case_folders), out, restart=True,
-                  **options)
+                  **options)  # a study's cases: no animation
         return read_cases(out)
 
 

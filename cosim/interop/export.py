@@ -626,6 +626,7 @@ def check_closed_loop(scenario: Scenario) -> None:
 def _controller_parameters(scenario: Scenario, scene: Scene) -> dict[str, Value]:
     settings = dict(scenario["controller"])
     name = settings.pop("name")
+    settings.pop("implementation")  # the export is the native twin
     context = ControllerContext(
         scene.calibration, scene.frame_period,
         travel_limit=float(scene.parameters["mirror"].get("travel_limit", 0.026)))

@@ -24,6 +24,7 @@ from cosim.run.metrics import (
     path_coverage,
     project,
     summarize,
+    surface_speed,
 )
 from cosim.run.plant import marker_count_of, open_plant, plant_connections
 from cosim.run.scenario import Scenario, ScenarioError
@@ -72,6 +73,8 @@ class RunResult:
     message: str = ""                        # why a run ended early (HIL), one line
     loop_trace: dict[str, np.ndarray] = field(default_factory=dict)  # HIL: period_s, late_s
     implementation: str = "python"           # the controller's: python or native
+    # the reference path's markers at every recorded frame, (frames, N, 3) in m (the world)
+    reference_track: np.ndarray = field(default_factory=lambda: np.empty((0, 0, 3)))
 
 
 class _FrameReader:
@@ -281,6 +284,8 @@ def _result(outcome: str, series: dict, loop: _FrameLoop, scene: Scene,
         spots = np.column_stack([table[f"spot_{a}"] for a in "xyz"])
         table.update(loop.truth.image_errors(spots, loop.markers))
         table["e_w_mm"] = loop.truth.path_errors(spots, loop.markers)
+    track = np.stack(loop.markers) if loop.markers else np.empty((0, scene.marker_count, 3))
+    table["surface_speed_mm_s"] = surface_speed(series, table, track, scene.frame_period)
     whole, converged = summarize(table, table["time"], settings["settle_time"])
     coverage = 0.0
     if loop.frames:
@@ -294,7 +299,7 @@ def _result(outcome: str, series: dict, loop: _FrameLoop, scene: Scene,
         reason = f"{message}; {followed_share(coverage)}"
     return RunResult(status, series, table, whole, converged, loop.events, scene,
                      loop.references, coverage=coverage, reason=reason, message=message,
-                     implementation=loop.implementation)
+                     implementation=loop.implementation, reference_track=track)
 
 
 def _frame_table(frames: list[dict], series: dict, scene: Scene) -> dict[str, np.ndarray]:
