@@ -1,7 +1,9 @@
 """One closed-loop case (the static helix) in a warm process: its CPU time beside the cost of
 its bare FMI calls and the C floor, with the previous commit's figure measured in the same run.
 
-- case: ``run_closed_loop`` on a warm process (FMUs loaded, code imported), CPU s per case;
+- case: ``run_closed_loop`` on a warm process (FMUs loaded, code imported), CPU s per case,
+  with the controller's compiled twin (the default where it is built) and with the Python
+  reference;
 - bare FMI calls: the FMI calls that case made (recorded once through the call logger), made
   again from Python in a tight loop on fresh instances, with nothing else;
 - C floor: the same plant steps and mirror commands stepped by the native stepper in one call
@@ -31,6 +33,7 @@ from fmu.build import build_fmus  # noqa: E402
 
 SCENARIO = "paper-static-helix"
 BASELINE_SETUP = """
+import inspect
 try:
     from cosim.run.closed_loop import run_closed_loop
     from cosim.run.scenario import load_scenario
@@ -38,7 +41,8 @@ except ImportError:  # before the layout of b7022d3
     from cosim.closed_loop import run_closed_loop
     from cosim.scenario import load_scenario
 from fmu.build import build_fmus
-paths = build_fmus()
+twins = "controllers" in inspect.signature(build_fmus).parameters  # its default path
+paths = build_fmus(controllers=True) if twins else build_fmus()
 scenario = load_scenario("paper-static-helix")
 run_closed_loop(scenario, paths)
 """
@@ -106,8 +110,9 @@ def main() -> None:
     parser.add_argument("--samples", type=int, default=15, help="cases per variant")
     parser.add_argument("--baseline", default="HEAD~1", help="commit to compare with")
     args = parser.parse_args()
-    paths = build_fmus()
+    paths = build_fmus(controllers=True)
     scenario = load_scenario(SCENARIO)
+    reference = load_scenario(SCENARIO, {"controller.implementation": "python"})
     result = run_closed_loop(scenario, paths)  # warm: imports, FMUs loaded, caches
     simulated = float(result.series["time"][-1])
     steps_per_frame = round(result.scene.frame_period / scenario["scenario"]["step_size"])
@@ -116,9 +121,10 @@ def main() -> None:
     calls = recorded_calls(paths, scenario)
     tree = checkout(args.baseline)
     worker = Worker(tree, BASELINE_SETUP, "run_closed_loop(scenario, paths)") if tree else None
-    samples = {"case": [], "bare": [], "floor": [], "baseline": []}
+    samples = {"case": [], "python": [], "bare": [], "floor": [], "baseline": []}
     for _ in range(args.samples):  # interleaved: the variants share the machine's load
         samples["case"].append(cpu(lambda: run_closed_loop(scenario, paths)))
+        samples["python"].append(cpu(lambda: run_closed_loop(reference, paths)))
         samples["bare"].append(bare_fmi(paths, scenario, calls))
         samples["floor"].append(c_floor(paths, scenario, commands, steps_per_frame))
         if worker:
@@ -127,7 +133,9 @@ def main() -> None:
         worker.close()
     print(f"{SCENARIO}: {simulated:.2f} s simulated, {len(calls)} FMI calls, "
           f"medians of {args.samples}; baseline: {describe(tree)}")
-    case = compare("closed loop, one warm case (CPU)", samples["case"], samples["baseline"])
+    case = compare(f"closed loop, one warm case ({result.implementation} controller)",
+                   samples["case"], samples["baseline"])
+    compare("  the same with the Python reference controller", samples["python"], None)
     bare = compare("its bare FMI calls from Python (CPU)", samples["bare"], None)
     floor = compare("its plant steps in the native stepper (CPU)", samples["floor"], None)
     print(f"real time factor {simulated / case['median']:.1f}x; closed loop / bare FMI calls "

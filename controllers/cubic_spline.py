@@ -15,10 +15,17 @@ import numpy as np
 __all__ = ["cubic_coefficients", "evaluate"]
 
 
+DENSE_LIMIT = 256  # knots up to which one LAPACK solve beats the Python loop of Thomas
+
+
 def _solve_tridiagonal(lower: np.ndarray, diag: np.ndarray, upper: np.ndarray,
                        rhs: np.ndarray) -> np.ndarray:
-    """Solve a tridiagonal system (Thomas' algorithm); rhs (n, d)."""
+    """Solve a tridiagonal system; rhs (n, d). Small systems in one LAPACK call (LU with
+    partial pivoting), larger ones by Thomas' algorithm (linear, no dense matrix)."""
     n = diag.size
+    if n <= DENSE_LIMIT:
+        matrix = np.diag(diag) + np.diag(lower[1:], -1) + np.diag(upper[:-1], 1)
+        return np.linalg.solve(matrix, rhs)
     c, d = np.empty(n), np.empty_like(rhs)
     c[0], d[0] = upper[0] / diag[0], rhs[0] / diag[0]
     for i in range(1, n):

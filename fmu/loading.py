@@ -21,7 +21,7 @@ import pathlib
 import shutil
 import tempfile
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -69,6 +69,22 @@ class LoadedFmu:
     unzip_dir: str
     dll: object                  # the library's raw ctypes functions, argtypes set by FMPy
     library: FMU2Slave           # keeps the library loaded
+    layouts: dict[tuple[str, ...], list[tuple[str, list[int], list[int]]]] = field(
+        default_factory=dict, compare=False)  # names -> per type: (type, vrs, positions)
+
+    def layout(self, names: Sequence[str]) -> list[tuple[str, list[int], list[int]]]:
+        """Per variable type in ``names``: (type, value references, positions in names);
+        worked out once per list of names (a plant's instances ask for the same lists)."""
+        key = tuple(names)
+        if key not in self.layouts:
+            groups = []
+            for kind in ("Real", "Integer", "Boolean"):
+                positions = [k for k, n in enumerate(key) if self.variables[n].type == kind]
+                if positions:
+                    groups.append((kind, [self.variables[key[k]].valueReference
+                                          for k in positions], positions))
+            self.layouts[key] = groups
+        return self.layouts[key]
 
 
 _LOADED: dict[tuple[str, int, int], LoadedFmu] = {}
@@ -146,7 +162,7 @@ class FmuBlock:
                  call_logger: CallLogger | None = None):
         self.fmu_path = Path(fmu_path)
         self.instance_name = instance_name
-        loaded = loaded_fmu(self.fmu_path)
+        loaded = self._loaded = loaded_fmu(self.fmu_path)
         self.model_description = loaded.model_description
         self.variables = loaded.variables
         self.parameters = dict(parameters or {})
@@ -322,15 +338,9 @@ class FmuBlock:
         dll = self._dll  # raw ctypes functions: they return the status, and are faster
         getters = {"Real": dll.fmi2GetReal, "Integer": dll.fmi2GetInteger,
                    "Boolean": dll.fmi2GetBoolean}
-        groups = []
-        for kind in ("Real", "Integer", "Boolean"):
-            positions = [k for k, n in enumerate(names) if self.variables[n].type == kind]
-            if not positions:
-                continue
-            vrs = [self.variables[names[k]].valueReference for k in positions]
-            groups.append(((getters[kind], (fmi2ValueReference * len(vrs))(*vrs),
-                            (ctype[kind] * len(vrs))(), positions), kind))
-        return groups
+        return [((getters[kind], (fmi2ValueReference * len(vrs))(*vrs),
+                  (ctype[kind] * len(vrs))(), positions), kind)
+                for kind, vrs, positions in self._loaded.layout(names)]
 
     # ---- FMU state ----
 

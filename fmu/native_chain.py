@@ -22,7 +22,7 @@ __all__ = ["NativeChain", "step_chain_library"]
 
 _TYPES = {"Real": 0, "Integer": 1, "Boolean": 2}
 _CALLS = ("fmi2Get{}", "fmi2Set{}", "fmi2DoStep")
-_TYPE_NAMES = ("Real", "Integer", "Boolean")
+_TYPE_NAMES = ("Real", "Integer", "Boolean")  # by _TYPES code
 _FUNCTIONS = ("fmi2DoStep", "fmi2GetReal", "fmi2SetReal", "fmi2GetInteger", "fmi2SetInteger",
               "fmi2GetBoolean", "fmi2SetBoolean")
 
@@ -118,14 +118,9 @@ class NativeChain:
 
     def _groups(self, index: int, names: Sequence[str], offset: int = 0) -> list[_Group]:
         """The names of block ``index`` by type, each value at ``offset`` + its position."""
-        block = self._fmus[index]
         groups = []
-        for kind in _TYPE_NAMES:
-            positions = [k for k, n in enumerate(names) if block.variables[n].type == kind]
-            if not positions:
-                continue
-            refs = (ctypes.c_uint * len(positions))(
-                *[block.variables[names[k]].valueReference for k in positions])
+        for kind, vrs, positions in self._fmus[index]._loaded.layout(names):
+            refs = (ctypes.c_uint * len(vrs))(*vrs)
             where = (ctypes.c_size_t * len(positions))(*[offset + k for k in positions])
             self._keep += [refs, where]
             groups.append(_Group(index, _TYPES[kind], len(positions), refs, where))

@@ -11,7 +11,7 @@ def _knots(n: int, rng: np.random.Generator) -> np.ndarray:
     return np.cumsum(rng.uniform(0.2, 2.0, n))
 
 
-@pytest.mark.parametrize("n", [2, 3, 4, 5, 17, 200])
+@pytest.mark.parametrize("n", [2, 3, 4, 5, 17, 200, 400])  # 400: beyond DENSE_LIMIT
 def test_not_a_knot_matches_scipy(n: int) -> None:
     rng = np.random.default_rng(n)
     x, y = _knots(n, rng), rng.normal(size=(n, 2))
@@ -22,7 +22,7 @@ def test_not_a_knot_matches_scipy(n: int) -> None:
                                rtol=1e-9, atol=1e-10)
 
 
-@pytest.mark.parametrize("n", [3, 4, 9, 128])
+@pytest.mark.parametrize("n", [3, 4, 9, 128, 400])
 def test_periodic_matches_scipy(n: int) -> None:
     rng = np.random.default_rng(100 + n)
     x, y = _knots(n, rng), rng.normal(size=(n, 3))

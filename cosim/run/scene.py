@@ -126,8 +126,9 @@ class _MirrorProbe:
         the angle between the beam and the direction to the point, from zero tilt (the
         mirror's map is smooth and nearly linear over its travel: a few iterations)."""
         def residual(q: np.ndarray) -> np.ndarray:
-            origin, direction = self.beam(q)
-            return np.cross(direction, (point - origin) / np.linalg.norm(point - origin))
+            origin, (a, b, c) = self.beam(q)
+            x, y, z = (point - origin) / math.dist(point, origin)
+            return np.array([b * z - c * y, c * x - a * z, a * y - b * x])  # direction x unit
 
         q, delta = np.zeros(2), 1e-7
         r = residual(q)
