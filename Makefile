@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/lasersteer run paper-static-helix --out results/paper-static-helix
+	$(BIN)/lasersteer run paper-static-helix --out results/paper-static-helix --plots wait
 
 test: $(STAMP)
 	$(BIN)/ruff check .

@@ -88,7 +88,7 @@ def _run(args: argparse.Namespace) -> int:
     out = args.out or Path("results") / scenario.name
     summary = run_scenario(scenario, out, workers=args.workers, cluster=args.cluster,
                            fmu_dir=args.fmu_dir, progress=not args.quiet, restart=args.restart,
-                           animation=args.animation)
+                           animation=args.animation, plots=args.plots)
     if scenario["sweep"]:
         return _print_batch(summary, out, list(scenario["sweep"]))
     from cosim.batch.digest import format_metrics
@@ -223,6 +223,10 @@ def _add_run(commands: argparse._SubParsersAction) -> None:
     run.add_argument("--animation", action=argparse.BooleanOptionalAction, default=None,
                      help="write animation.gif, the run in both images (about a second) "
                           "(default: for one case, not for a sweep's cases)")
+    run.add_argument("--plots", choices=("background", "wait", "none"), default="background",
+                     help="one case's plots: drawn in the background after the results are "
+                          "written, the command returning at once (default; they appear a "
+                          "second or two later), drawn before returning (wait), or none")
     run.add_argument("--mirror", choices=("fmu", "emulator", "hardware"), default=None,
                      help="the mirror in the loop: the FMU (default), the virtual E-727, or a "
                           "real E-727 at --address (paced in wall-clock time)")

@@ -326,3 +326,25 @@ def test_a_case_that_kills_its_worker_loses_only_itself(tmp_path: Path) -> None:
     assert [r["folder"] for r in records] == ["k=1", "k=2", "k=3"]
     assert [r["status"] for r in records] == ["completed", "error", "completed"]
     assert records[1]["message"].startswith("worker process died")
+
+
+def test_plots_drawn_in_the_background_arrive_complete(tmp_path: Path, fmu_dir: Path) -> None:
+    """The command's default: results and summary first, the figures from a child process."""
+    import time
+
+    scenario = load_scenario(HELIX, {"scenario.duration": 1.0})
+    summary = run_scenario(scenario, tmp_path / "bg", fmu_dir=fmu_dir, progress=False,
+                           animation=False, plots="background")
+    assert json.loads((tmp_path / "bg" / "summary.json").read_text())["status"] == \
+        summary["status"]
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not (tmp_path / "bg" / "path3d.png").is_file():
+        time.sleep(0.05)
+    for name in ("paths.png", "errors.png", "speed.png", "path3d.png"):
+        assert_png(tmp_path / "bg" / name)
+    run_scenario(scenario, tmp_path / "none", fmu_dir=fmu_dir, progress=False, plots="none")
+    assert not list((tmp_path / "none").glob("*.png"))
+    assert (tmp_path / "none" / "summary.json").is_file()
+    with pytest.raises(ValueError, match="plots must be one of"):
+        run_scenario(scenario, tmp_path / "bad", fmu_dir=fmu_dir, progress=False,
+                     plots="later")

@@ -25,7 +25,7 @@ from typing import Any
 from cosim.batch.definition import sweep_study
 from cosim.batch.executors import Executor
 from cosim.batch.study import run_study
-from cosim.files.case_files import write_case
+from cosim.files.case_files import PLOT_MODES, write_case
 from cosim.files.folder_lock import folder_lock
 from cosim.run.case import run_case
 from cosim.run.scenario import Scenario, list_scenarios, load_scenario
@@ -37,7 +37,7 @@ __all__ = ["describe_scenarios", "run_scenario"]
 def run_scenario(scenario: Scenario, out_dir: Path, *, workers: int | None = None,
                  cluster: str | None = None, fmu_dir: Path | None = None,
                  progress: bool = True, restart: bool = False,
-                 animation: bool | None = None) -> dict[str, Any]:
+                 animation: bool | None = None, plots: str = "wait") -> dict[str, Any]:
     """Run ``scenario`` in closed loop and write its results folder.
 
     Parameters
@@ -58,6 +58,9 @@ def run_scenario(scenario: Scenario, out_dir: Path, *, workers: int | None = Non
     animation : bool, optional
         Also write ``animation.gif`` into the case's folder; default (None) yes for one case,
         no for a sweep's cases.
+    plots : {"wait", "background", "none"}
+        One case's plots: drawn before returning, in a background process after the results
+        are written (``cosim.files.case_files.write_case``), or none.
 
     Returns
     -------
@@ -80,6 +83,8 @@ def run_scenario(scenario: Scenario, out_dir: Path, *, workers: int | None = Non
     >>> print(format_metrics(summary))  # doctest: +SKIP
     """
     Executor(workers=workers, cluster=cluster)  # refuse a bad executor before anything runs
+    if plots not in PLOT_MODES:
+        raise ValueError(f"plots must be one of {PLOT_MODES}, got {plots!r}")
     if scenario["sweep"]:
         return run_study(sweep_study(scenario), out_dir, workers=workers, cluster=cluster,
                          fmu_dir=fmu_dir, progress=progress, restart=restart,
@@ -87,7 +92,8 @@ def run_scenario(scenario: Scenario, out_dir: Path, *, workers: int | None = Non
     fmu_paths = build_fmus(fmu_dir, controllers=True)
     with folder_lock(Path(out_dir)), _time_bar(scenario, progress) as report:
         result = run_case(scenario, fmu_paths, progress=report)
-        return write_case(result, scenario, Path(out_dir), animation=animation is not False)
+        return write_case(result, scenario, Path(out_dir), animation=animation is not False,
+                          plots=plots)
 
 
 @contextlib.contextmanager

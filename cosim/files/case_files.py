@@ -21,6 +21,8 @@ not at all. This module imports matplotlib only when it writes plots.
 from __future__ import annotations
 
 import math
+import os
+import sys
 import traceback
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -33,8 +35,9 @@ if TYPE_CHECKING:
     from cosim.run.closed_loop import RunResult
     from cosim.run.scenario import Scenario
 
-__all__ = ["COMPLETED", "ERROR", "STATISTICS", "SUMMARY", "case_summary", "error_summary",
-           "finite", "metric_table", "strict_json", "write_case", "write_error_case"]
+__all__ = ["COMPLETED", "ERROR", "PLOT_MODES", "STATISTICS", "SUMMARY", "case_summary",
+           "error_summary", "finite", "metric_table", "strict_json", "write_case",
+           "write_error_case"]
 
 STATISTICS = ("rms", "mean", "std", "max")
 COMPLETED = "completed"          # the status of a case that followed the whole path
@@ -100,19 +103,61 @@ def error_summary(scenario: Scenario, error: BaseException) -> dict[str, Any]:
             "environment": environment_info()}
 
 
-def write_case(result: RunResult, scenario: Scenario, out_dir: Path, *,
-               animation: bool = False) -> dict[str, Any]:
-    """Write a finished run's CSVs, plots (with ``animation``, ``animation.gif`` too) and
-    (last) ``summary.json``; return the summary."""
-    from cosim.files.plots import closed_loop_plots
+PLOT_MODES = ("wait", "background", "none")
 
+
+def write_case(result: RunResult, scenario: Scenario, out_dir: Path, *,
+               animation: bool = False, plots: str = "wait") -> dict[str, Any]:
+    """Write a finished run's CSVs, plots (with ``animation``, ``animation.gif`` too) and
+    (last) ``summary.json``; return the summary.
+
+    ``plots``: ``wait`` draws them before returning; ``background`` writes the data first and
+    draws them in a forked process that outlives this one (each figure appears complete, a
+    second or two later; where there is no fork, as ``wait``); ``none`` draws none.
+    """
+    if plots not in PLOT_MODES:
+        raise ValueError(f"plots must be one of {PLOT_MODES}, got {plots!r}")
     out_dir = Path(out_dir)
     summary = case_summary(result, scenario)
     write_csv(out_dir / "timeseries.csv", result.series)
     write_frames(out_dir / "frames.csv", result.frames)
-    closed_loop_plots(result, out_dir, scenario=scenario, animation=animation)
+    if plots == "background" and hasattr(os, "fork"):
+        write_json(out_dir / SUMMARY, strict_json(summary))
+        _draw_in_background(result, scenario, out_dir, animation)
+        return summary
+    if plots != "none":
+        _draw(result, scenario, out_dir, animation)
     write_json(out_dir / SUMMARY, strict_json(summary))
     return summary
+
+
+def _draw(result: RunResult, scenario: Scenario, out_dir: Path, animation: bool) -> None:
+    from cosim.files.plots import closed_loop_plots
+
+    closed_loop_plots(result, out_dir, scenario=scenario, animation=animation)
+
+
+def _draw_in_background(result: RunResult, scenario: Scenario, out_dir: Path,
+                        animation: bool) -> None:
+    """Draw the plots in a child process and return at once. The child leaves through
+    ``os._exit``: none of this process's buffers, exit handlers or FMU instances are run
+    twice; it keeps the folder's lock (an inherited descriptor) until it is done."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    if os.fork() != 0:
+        return
+    code = 0
+    try:
+        os.setsid()  # not the terminal's Ctrl-C of whatever the shell runs next
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, 1)  # nothing to say on stdout: a pipe reading it ends with the command
+        _draw(result, scenario, out_dir, animation)
+    except BaseException as error:  # noqa: BLE001 (a child reports and leaves, whatever it was)
+        print(f"lasersteer: the plots of {out_dir} failed: {type(error).__name__}: {error}",
+              file=sys.stderr, flush=True)
+        code = 1
+    finally:
+        os._exit(code)
 
 
 def write_error_case(summary: Mapping[str, Any], out_dir: Path) -> None:
