@@ -1,6 +1,7 @@
 """Wall time of whole commands: ``lasersteer --help``, ``lasersteer list`` and ``lasersteer run
-paper-static-helix`` (FMUs already built), each beside the previous commit's, interleaved in
-one run (medians).
+paper-static-helix`` (FMUs already built; until the command returns: its figures are drawn in
+the background after that), each beside the previous commit's, interleaved in one run
+(medians).
 
     python benchmarks/cli_commands.py [--samples 7] [--baseline HEAD~1]
 """
@@ -29,7 +30,13 @@ def wall(tree: Path, arguments: list[str], out: Path) -> float:
     start = time.perf_counter()
     subprocess.run([sys.executable, "-m", "cosim.cli", *arguments, *extra], cwd=tree, env=env,
                    check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    return time.perf_counter() - start
+    seconds = time.perf_counter() - start
+    if extra:  # let figures drawn in the background finish: not on the next sample's clock
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not (out / "path3d.png").is_file():
+            time.sleep(0.05)
+        time.sleep(1.0)  # the animation, the last figure
+    return seconds
 
 
 def main() -> None:
