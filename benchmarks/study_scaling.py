@@ -1,76 +1,86 @@
-"""Study throughput: cases per second on 1 and 2 local workers and on a 2-worker Dask
-LocalCluster, side by side in one run.
+"""Study throughput: the 200-case ``studies/calibration-monte-carlo.toml`` (the static helix
+under drawn calibration errors), whole ``lasersteer study`` commands, on 1 and 2 local
+workers and on a 2-worker Dask LocalCluster, beside the previous commit's 2-worker figure,
+interleaved in one run; the cases.csv of every variant must be identical (checked).
 
-    PYTHONPATH=. python benchmarks/study_scaling.py [--cases 80] [--duration 8]
+    python benchmarks/study_scaling.py [--cases 200] [--rounds 1] [--baseline HEAD~1]
 
-Each executor runs the same study (the static helix, ``--cases`` draws of the calibration
-errors, ``--duration`` s each) into a fresh folder; the FMUs are built before the clock
-starts. The tables must be identical (checked). Aim: at least 1.8x from 1 to 2 workers.
+Aim: >= 20 cases/s on 2 workers.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import re
+import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 
-from cosim.batch.definition import load_study
-from cosim.batch.records import TABLE
-from cosim.batch.study import run_study
-from fmu.build import build_fmus
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from benchmarks.baseline import REPO, checkout, describe  # noqa: E402
 
-STUDY = """\
-[study]
-name = "scaling"
-scenario = "paper-static-helix"
-seed = 1
-cases = {cases}
-metrics = ["e_w_mm"]
-
-[set]
-"scenario.duration" = {duration}
-"calibration.source" = "truth"
-
-[random."calibration.rotation_error_deg"]
-distribution = "uniform"
-low = 0.0
-high = 10.0
-"""
+STUDY = REPO / "studies" / "calibration-monte-carlo.toml"
 
 
-def _timed(study_path: Path, out: Path, **executor: object) -> float:
+def study_file(folder: Path, cases: int) -> Path:
+    """The Monte Carlo study with ``cases`` cases."""
+    text = re.sub(r"(?m)^cases = \d+", f"cases = {cases}", STUDY.read_text())
+    path = folder / "study.toml"
+    path.write_text(text)
+    return path
+
+
+def command(tree: Path, study: Path, out: Path, *executor: str) -> float:
+    """Wall s of ``lasersteer study`` from ``tree``'s sources (FMUs built before)."""
+    env = {**os.environ, "PYTHONPATH": str(tree)}
     start = time.perf_counter()
-    run_study(load_study(study_path), out, progress=False, **executor)
+    subprocess.run([sys.executable, "-m", "cosim.cli", "study", str(study), "--out", str(out),
+                    "--quiet", *executor], cwd=tree, env=env, check=True,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     return time.perf_counter() - start
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--cases", type=int, default=80)
-    parser.add_argument("--duration", type=float, default=8.0)
+    parser.add_argument("--cases", type=int, default=200)
+    parser.add_argument("--rounds", type=int, default=1, help="samples of each variant")
+    parser.add_argument("--baseline", default="HEAD~1", help="commit to compare with")
     args = parser.parse_args()
     from distributed import LocalCluster
 
-    build_fmus()
-    with tempfile.TemporaryDirectory() as folder:
+    base = checkout(args.baseline)
+    with tempfile.TemporaryDirectory() as folder, \
+            LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                         dashboard_address=None) as cluster:
         root = Path(folder)
-        study = root / "scaling.toml"
-        study.write_text(STUDY.format(cases=args.cases, duration=args.duration))
-        seconds = {"1 local worker": _timed(study, root / "w1", workers=1),
-                   "2 local workers": _timed(study, root / "w2", workers=2)}
-        with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                          dashboard_address=None) as cluster:
-            seconds["2-worker LocalCluster"] = _timed(study, root / "dask",
-                                                      cluster=cluster.scheduler_address)
-        tables = {(root / name / TABLE).read_text() for name in ("w1", "w2", "dask")}
-        print(f"{args.cases} cases of {args.duration:g} s, {os.cpu_count()} CPUs; "
-              f"identical cases.csv: {len(tables) == 1}")
-        base = seconds["1 local worker"]
-        for name, value in seconds.items():
-            print(f"  {name:<22} {value:7.2f} s  {args.cases / value:6.2f} cases/s  "
-                  f"speed-up {base / value:4.2f}x")
+        study = study_file(root, args.cases)
+        (root / "warm").mkdir()
+        warm = study_file(root / "warm", 2)
+        for tree in filter(None, (REPO, base)):  # FMUs built, caches warm: not measured
+            command(tree, warm, root / f"warm-{tree.name}", "--workers", "1")
+        variants = {"1 local worker": (REPO, ("--workers", "1")),
+                    "2 local workers": (REPO, ("--workers", "2")),
+                    "2-worker Dask LocalCluster": (REPO, ("--cluster",
+                                                          cluster.scheduler_address))}
+        if base:
+            variants["baseline: 2 local workers"] = (base, ("--workers", "2"))
+        seconds: dict[str, list[float]] = {name: [] for name in variants}
+        folders: dict[str, Path] = {}
+        for k in range(args.rounds):  # interleaved: the variants share the machine's load
+            for name, (tree, executor) in variants.items():
+                folders[name] = root / f"{k}-{name.replace(' ', '_')}"
+                seconds[name].append(command(tree, study, folders[name], *executor))
+        tables = {(folders[name] / "cases.csv").read_text()
+                  for name in variants if not name.startswith("baseline")}
+        print(f"{args.cases} cases, {os.cpu_count()} CPUs, medians of {args.rounds}; "
+              f"identical cases.csv: {len(tables) == 1}; baseline: {describe(base)}")
+        for name in variants:
+            value = statistics.median(seconds[name])
+            print(f"  {name:<28} {value:7.2f} s  {args.cases / value:6.2f} cases/s")
 
 
 if __name__ == "__main__":
